@@ -34,6 +34,12 @@ What this implementation does differently from the reference, and why:
   Mie lobe is), every phase row renormalised to integrate to exactly 1, and lobes sharper
   than g = 0.9 delta-M truncated in orders >= 2 only, so g -> 1 neither creates nor loses
   energy (ground sky irradiance changes by under 1% from g = 0.8 to 0.999);
+- the ground irradiance integrates the sky on its own horizon-aligned rule (Gauss-Legendre
+  in mu over [0, 1]), not on the sun-centred density rule, whose sparse outer rings straddle
+  the horizon when the sun is high (that made the table disagree with the integral of
+  sky_radiance by 7-8% on 'draft' tables with the sun overhead; now under 0.1% there and 0.4%
+  at any mu_s node); single scattering's phase terms are renormalised on that rule
+  (_hemisphere_phase_integral), so a sharp Mie lobe keeps its irradiance;
 - the density is tabulated on its own uniform-mu grid and computed for all outgoing
   directions at once as a matrix product (a loop over mu_s only).
 
@@ -52,7 +58,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-ALGORITHM_VERSION = 2  # bump when the tables change meaning, to invalidate caches
+ALGORITHM_VERSION = 3  # bump when the tables change meaning, to invalidate caches
 WAVELENGTHS_NM = (680.0, 550.0, 440.0)
 
 
@@ -513,13 +519,42 @@ def _sun_quadrature(n_theta: int, n_phi: int):
     return dirs, dirs[:, 2].copy(), weights
 
 
-def _horizontal_irradiance(sky, dirs, w):
-    """E = integral of L max(mu, 0) dw (ComputeIndirectIrradiance) on the sun-centred rule: sky
-    (Sr, Smus, Nin, 3), dirs (Smus, Nin, 3), w (Nin,). The cosine weights are rescaled to
-    integrate to exactly pi per sun position (the horizon cuts the rule's cells)."""
-    cos_w = np.maximum(dirs[..., 2], 0.0) * w
-    cos_w *= np.pi / cos_w.sum(axis=1, keepdims=True)
-    return np.einsum("rkic,ki->rkc", sky, cos_w)
+def _hemisphere_quadrature(n_mu: int, n_phi: int):
+    """Upper hemisphere in the horizon's frame for E = integral of L mu dw: mu Gauss-Legendre on
+    [0, 1] (n_mu nodes) x n_phi // 2 mid-point azimuths on [0, pi], azimuth measured from the
+    sun's vertical plane, each node counted twice (the sky is mirror-symmetric about that plane).
+    Returns cos(view zenith) mu (N,), cos(azimuth) (N,) and cosine weights mu dw (N,), sr,
+    summing to exactly pi. Unlike the sun-centred rule, the horizon (where mu max(0, .) has its
+    kink and the sky its brightest band) is the rule's edge, not a cut through its cells."""
+    t, w = np.polynomial.legendre.leggauss(n_mu)
+    mu, w_mu = 0.5 * (t + 1.0), 0.5 * w
+    count = max(n_phi // 2, 1)
+    phi = (np.arange(count) + 0.5) * (np.pi / count)
+    m, p = np.meshgrid(mu, phi, indexing="ij")
+    weights = np.repeat(w_mu * mu * (2.0 * np.pi / count), count)
+    return m.reshape(-1), np.cos(p).reshape(-1), weights
+
+
+def _hemisphere_phase_integral(phase, mu_s: float) -> float:
+    """C(mu_s) = integral over the upper hemisphere of phase(w . s) mu dw (sr^0), s the sun at
+    cos-zenith mu_s, for any phase(nu), however sharp. With theta the angle from the sun, the
+    azimuthal integral of max(0, a + b cos phi), a = mu_s cos theta, b = sin_s sin theta, is
+    closed: 2 pi a (a >= b), 0 (a <= -b), else 2 (a phi0 + b sin phi0), phi0 = acos(-a / b).
+    What is left is 1D: Gauss-Legendre panels in cos theta, graded towards the sun (as for the
+    phase tests) and broken at the kinks cos theta = -+sin_s (theta = elevation, pi - elevation)."""
+    mu_s = float(np.clip(mu_s, -1.0, 1.0))
+    sin_s = np.sqrt(max(1.0 - mu_s * mu_s, 0.0))
+    edges = np.unique(np.concatenate([[-1.0, -sin_s, sin_s, 1.0], 1.0 - np.logspace(0.3, -12, 48)]))
+    edges = edges[(edges >= -1.0) & (edges <= 1.0)]
+    t, w = np.polynomial.legendre.leggauss(16)
+    lo, hi = edges[:-1, None], edges[1:, None]
+    c = (0.5 * (lo + hi) + 0.5 * (hi - lo) * t).reshape(-1)
+    wc = (0.5 * (hi - lo) * w).reshape(-1)
+    a = mu_s * c
+    b = sin_s * np.sqrt(np.maximum(1.0 - c * c, 0.0))
+    phi0 = np.arccos(np.clip(-a / np.where(b > 0.0, b, 1.0), -1.0, 1.0))
+    g = np.where(a >= b, 2.0 * np.pi * a, np.where(a <= -b, 0.0, 2.0 * (a * phi0 + b * np.sin(phi0))))
+    return float(np.sum(phase(c) * np.maximum(g, 0.0) * wc))
 
 
 class _Precomputation:
@@ -668,9 +703,52 @@ class _Precomputation:
         reflected = np.where(ground[..., None], reflected, 0.0)
         return sky, reflected, dirs, w
 
-    def density_and_irradiance(self, sky, reflected, dirs, w):
-        """Scattering density J (ComputeScatteringDensity) on (Sr, Nmu_j, Smus, Snu, 3) and the indirect
-        irradiance of the incident sky light (Sr, Smus, 3).
+    def horizontal_irradiance(self, radiance_lookup):
+        """Indirect irradiance (Sr, Smus, 3) on a horizontal plane at every (r, mu_s) node,
+        E = integral over mu > 0 of L mu dw (ComputeIndirectIrradiance), on the horizon-aligned
+        `_hemisphere_quadrature`. radiance_lookup as in incident_field; upward rays never meet
+        the ground, so no reflected light enters.
+
+        The sun-centred rule of the density cannot do this integral: with the sun high its
+        sparse outer rings straddle the horizon (measured on 'draft' tables, sun at the zenith:
+        +8% red, and -2% at 32 x 64 nodes); this rule is within 0.2% at 12 x 24 nodes."""
+        s = self.s
+        mu, cos_phi, w = _hemisphere_quadrature(s.direction_theta, s.direction_phi)
+        mu_s = self.mu_s[:, None]
+        sin_s = np.sqrt(np.maximum(1.0 - mu_s * mu_s, 0.0))
+        nu = np.clip(mu_s * mu + sin_s * np.sqrt(np.maximum(1.0 - mu * mu, 0.0)) * cos_phi, -1.0, 1.0)
+        shape = (len(self.r), len(self.mu_s), len(w))
+        sky = radiance_lookup(np.broadcast_to(self.r[:, None, None], shape), np.broadcast_to(mu, shape),
+                              np.broadcast_to(mu_s[None], shape), np.broadcast_to(nu[None], shape),
+                              np.zeros(shape, dtype=bool))
+        return np.einsum("rkic,i->rkc", sky, w)
+
+    def single_scattering_irradiance(self, rayleigh, mie):
+        """Irradiance (Sr, Smus, 3) of single scattering: `horizontal_irradiance` of
+        reduced x phase (what sky_radiance returns), each phase term renormalised per sun
+        position so that the rule integrates phase x mu exactly (`_hemisphere_phase_integral`):
+        E = C sum(w P S) / sum(w P). Exact for a reduced S that is constant, and a sharp Mie lobe
+        (g -> 1) that falls between the rule's nodes keeps its energy (measured: ground
+        irradiance within 1% from g = 0.8 to 0.999)."""
+        s, g = self.s, self.p.mie_g
+        mu, cos_phi, w = _hemisphere_quadrature(s.direction_theta, s.direction_phi)
+        mu_s = self.mu_s[:, None]
+        sin_s = np.sqrt(np.maximum(1.0 - mu_s * mu_s, 0.0))
+        nu = np.clip(mu_s * mu + sin_s * np.sqrt(np.maximum(1.0 - mu * mu, 0.0)) * cos_phi, -1.0, 1.0)
+        shape = (len(self.r), len(self.mu_s), len(w))
+        ax = self.tables.scattering_axes(np.broadcast_to(self.r[:, None, None], shape), np.broadcast_to(mu, shape),
+                                         np.broadcast_to(mu_s[None], shape), np.broadcast_to(nu[None], shape),
+                                         np.zeros(shape, dtype=bool))
+        out = np.zeros((len(self.r), len(self.mu_s), 3))
+        for reduced, phase in ((rayleigh, rayleigh_phase), (mie, lambda x: cornette_shanks_phase(x, g))):
+            wp = w * phase(nu)  # (Smus, N)
+            exact = np.array([_hemisphere_phase_integral(phase, m) for m in self.mu_s])
+            scale = exact / np.maximum(wp.sum(axis=1), 1e-300)
+            out += np.einsum("rkic,ki->rkc", _interpolate(reduced, ax), wp * scale[:, None])
+        return out
+
+    def density(self, sky, reflected, dirs, w):
+        """Scattering density J (ComputeScatteringDensity) on (Sr, Nmu_j, Smus, Snu, 3).
 
         Mie lobes sharper than MULTIPLE_SCATTERING_MAX_G are delta-M truncated here (and only
         here): the forward fraction f is treated as unscattered, the rest scatters with
@@ -702,7 +780,7 @@ class _Precomputation:
             jr = (k_r @ field_k).reshape(len(self.mu_j), s.scattering_nu, sr, 3).transpose(2, 0, 1, 3)
             jm = (k_m @ field_k).reshape(len(self.mu_j), s.scattering_nu, sr, 3).transpose(2, 0, 1, 3)
             J[:, :, k] = (dens_r[:, None, None, None] * self.beta_r * jr + dens_m[:, None, None, None] * self.beta_m * jm)
-        return J, _horizontal_irradiance(sky, dirs, w)
+        return J
 
     def multiple_scattering(self, J):
         """Radiance of one order: integral of T_view J along each texel ray (ComputeMultipleScattering).
@@ -768,21 +846,18 @@ class _Precomputation:
         order_tables = []
         multiple = np.zeros_like(empty4)
         radiance_lookup = single_radiance
+        order_irradiance.append(self.single_scattering_irradiance(rayleigh, mie))
         ground_irradiance = lambda mu_s: self.direct_irradiance(np.full(np.shape(mu_s), self.m.rb), mu_s)  # noqa: E731
         for order in range(2, p.scattering_orders + 1):
-            sky, reflected, dirs, w = self.incident_field(radiance_lookup, ground_irradiance)
-            J, irr = self.density_and_irradiance(sky, reflected, dirs, w)
-            order_irradiance.append(irr)  # irradiance of order - 1
+            J = self.density(*self.incident_field(radiance_lookup, ground_irradiance))
             delta = self.multiple_scattering(J)
             multiple += delta
             order_radiance.append(delta.mean(axis=(0, 1, 2, 3, 4)))
             if keep_orders:
                 order_tables.append(delta)
+            ground_irradiance = table_irradiance(order_irradiance[-1])  # order - 1, lights order + 1
             radiance_lookup = table_radiance(delta)
-            ground_irradiance = table_irradiance(irr)
-        # Irradiance of the last order, from its radiance (no density needed).
-        sky, reflected, dirs, w = self.incident_field(radiance_lookup, lambda mu_s: np.zeros(np.shape(mu_s) + (3,)))
-        order_irradiance.append(_horizontal_irradiance(sky, dirs, w))
+            order_irradiance.append(self.horizontal_irradiance(radiance_lookup))
         order_irradiance = np.stack(order_irradiance)
         tables.multiple = multiple
         tables.irradiance = order_irradiance.sum(axis=0)

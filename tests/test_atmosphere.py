@@ -96,9 +96,9 @@ def test_density_quadrature_is_renormalised_so_a_sharp_mie_lobe_keeps_its_energy
         atm.mean_cosine_cornette_shanks(g), abs=1e-12)
     pre = atm._Precomputation(dataclasses.replace(EARTH, mie_g=g), TINY)
     pre.tables = atm.precompute(EARTH, TINY)
-    sky, reflected, dirs, w = pre.incident_field(lambda r, mu, mu_s, nu, ground: np.ones(np.shape(r) + (3,)),
-                                                 lambda mu_s: np.zeros(np.shape(mu_s) + (3,)))
-    J, E = pre.density_and_irradiance(sky, reflected, dirs, w)
+    unit_sky = lambda r, mu, mu_s, nu, ground: np.ones(np.shape(r) + (3,))  # noqa: E731
+    J = pre.density(*pre.incident_field(unit_sky, lambda mu_s: np.zeros(np.shape(mu_s) + (3,))))
+    E = pre.horizontal_irradiance(unit_sky)
     rho_r, rho_m, _ = atm._densities(pre.p, pre.r - RB)
     expected = rho_r[:, None] * pre.beta_r + (1 - forward) * rho_m[:, None] * pre.beta_m
     np.testing.assert_allclose(J, np.broadcast_to(expected[:, None, None, None, :], J.shape), rtol=1e-12)
@@ -107,7 +107,7 @@ def test_density_quadrature_is_renormalised_so_a_sharp_mie_lobe_keeps_its_energy
 
 def test_ground_irradiance_is_smooth_in_g_up_to_one():
     # Energy stays put as the Mie lobe sharpens: the sky's ground irradiance (sun overhead)
-    # changes by under 2% from g = 0.8 to 0.999 (measured 0.9%).
+    # changes by under 2% from g = 0.8 to 0.999 (measured 0.7%).
     up = np.array([0.0, 0.0, 1.0])
     values = [atm.sky_irradiance(atm.precompute(dataclasses.replace(EARTH, mie_g=g), TINY), 0.0, up)[0]
               for g in (0.8, 0.95, 0.999)]
@@ -126,6 +126,34 @@ def test_multiple_scattering_orders_add_up_and_each_is_smaller_than_the_last(ear
     assert np.all(irradiance[1:] < irradiance[:-1])
     # Blue is scattered most, so its higher orders die slowest.
     assert ratio[-1, 2] > ratio[-1, 0]
+
+
+def upper_hemisphere(n_mu=96, n_phi=192):
+    """Directions (N, 3) and weights cos(zenith) dw (N,) of a Gauss-Legendre x mid-point rule."""
+    t, w = np.polynomial.legendre.leggauss(n_mu)
+    mu, w_mu = 0.5 * (t + 1), 0.5 * w
+    phi = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
+    m, p = np.meshgrid(mu, phi, indexing="ij")
+    s = np.sqrt(1 - m * m)
+    dirs = np.stack([s * np.cos(p), s * np.sin(p), m], axis=-1).reshape(-1, 3)
+    return dirs, (m * w_mu[:, None] * 2 * np.pi / n_phi).reshape(-1)
+
+
+def test_sky_radiance_integrated_over_the_hemisphere_is_the_ground_irradiance_table(earth):
+    # E(mu_s) = integral of L(w) cos dw over the upper hemisphere, the sun disc excluded: the
+    # irradiance table and sky_radiance describe the same sky. Checked at the table's own mu_s
+    # nodes (between them the table's linear interpolation adds up to 2% on these 8 nodes).
+    # The sun-centred density rule used to do this integral and straddled the horizon with
+    # its sparse outer rings: -6.7% red with the sun overhead on these tables (+8.2% on
+    # 'draft'). Measured now: 0.05% overhead, 0.36% at worst (5 deg).
+    dirs, w = upper_hemisphere()
+    mu_s = earth.mapping.mu_s_of_x(np.linspace(0.0, 1.0, SMALL.scattering_mu_s))
+    for elevation in np.degrees(np.arcsin(mu_s)):
+        sun = sun_direction(elevation, 137.0)
+        integral = np.sum(atm.sky_radiance(earth, 0.0, dirs, sun) * w[:, None], axis=0)
+        table = atm.sky_irradiance(earth, 0.0, sun)[0]
+        tolerance = 1e-3 if elevation > 89.0 else 5e-3
+        np.testing.assert_allclose(table, integral, rtol=tolerance, err_msg=f"sun at {elevation:.2f} deg")
 
 
 def test_single_scattering_matches_a_brute_force_integral_at_the_ground(earth):
