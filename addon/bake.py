@@ -33,10 +33,16 @@ def output_folder(scene, override: str | None = None) -> str:
     return os.path.abspath(bpy.path.abspath(path))
 
 
-class BakeJob:
-    """State of one bake; ``run_blocking`` or the modal operator drives its stages."""
+SCENE_SKY = "scene"  # BakeJob's default sky: what the scene's Sky panel says
 
-    def __init__(self, context, preset=None, output=None, bounces=None, overrides=None, sky=None):
+
+class BakeJob:
+    """State of one bake; ``run_blocking`` or the modal operator drives its stages.
+
+    sky: a kernels.skylight.SkySpec, None for no sky light, or SCENE_SKY (the Sky panel's).
+    """
+
+    def __init__(self, context, preset=None, output=None, bounces=None, overrides=None, sky=SCENE_SKY):
         self.scene = context.scene
         self.view_layer = context.view_layer
         props = self.scene.zenith
@@ -60,8 +66,8 @@ class BakeJob:
         self.stem = bpy.path.clean_name(self.scene.name) + "_lightmap"
         from . import skylight
 
-        # The sky: what the caller says, else what the scene's Zenith sky says (None: no sky).
-        self.sky = sky if sky is not None else skylight.load_spec(self.scene)
+        self.sky = skylight.spec_from_scene(self.scene) if sky is SCENE_SKY else sky
+        self._sun = None  # (sun object, its state before the bake, created by this bake)
         self.result = None
         self.layout = None
         self.warnings = []
@@ -120,6 +126,12 @@ class BakeJob:
                                     writeback.CREATED_UV_KEY in mesh, writeback.ORIGINAL_UV_KEY in mesh))
             writeback.write_uvs(ob, self.uv_name, self.layout.uv[k], loops, self.layout.page[k])
             k += 1
+        if self.sky is not None and self.sky.sun_light:
+            from . import skylight
+
+            sun, created = skylight.sun_object(self.scene, create=True)
+            self._sun = (sun, skylight.sun_state(sun), created)
+            skylight.drive_sun(sun, self.sky, cache_dir=self.cache_dir)
         depsgraph = bpy.context.evaluated_depsgraph_get()
         depsgraph.update()
         self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
@@ -155,17 +167,28 @@ class BakeJob:
         """PRT pages and their node group (relightable sky), or plain baked sky; the World follows."""
         from . import skylight
 
+        skylight.spec_to_scene(self.scene, self.sky)  # the panel shows what was baked
+        if self._sun is not None:
+            self.scene.zenith.sky.sun_object = self._sun[0]
         materials = {slot.material for ob in self.targets for slot in ob.material_slots if slot.material}
         if self.sky is None:
             for mat in materials:
                 skylight.unwire_prt(mat)
             return
-        if self.sky.prt and self.result.transfer_pages:
-            files = skylight.write_transfer_pages(self.folder, self.stem, self.result.transfer_pages)
+        pages = self.result.transfer_pages or []
+        if self.sky.prt and any(p is not None for p in pages):
+            files = skylight.write_transfer_pages(self.folder, self.stem, pages)
             images = skylight.load_transfer_images(files)
-            coloured = self.result.transfer_pages[0].ndim == 4
+            coloured = next(p for p in pages if p is not None).ndim == 4
+            # Only materials of objects the sky reaches get the sky node (and their pages).
+            dark = set(self.result.stats.get("sky_unreached_objects", []))
+            lit = {slot.material for ob in self.targets if ob.name not in dark
+                   for slot in ob.material_slots if slot.material}
             for mat in materials:
-                skylight.wire_prt(mat, images, self.uv_name, self.sky.bands, coloured=coloured)
+                if mat in lit:
+                    skylight.wire_prt(mat, images, self.uv_name, self.sky.bands, coloured=coloured)
+                else:
+                    skylight.unwire_prt(mat)
             skylight.store_spec(self.scene, self.sky)
             if getattr(self.sky, "time_hours", None) is not None:
                 # Start the relightable sky at the baked time; scrubbing moves it from there.
@@ -178,7 +201,18 @@ class BakeJob:
         skylight.set_sky_world(self.scene, self.sky, os.path.join(self.folder, self.stem + "_sky.exr"))
 
     def rollback(self):
-        """Put every UV map this job touched back as it was before the job."""
+        """Put every UV map this job touched, and the sun light it drove, back as they were."""
+        if self._sun is not None:
+            sun, state, created = self._sun
+            if created:
+                light = sun.data
+                bpy.data.objects.remove(sun)
+                bpy.data.lights.remove(light)
+            else:
+                from . import skylight
+
+                skylight.restore_sun(sun, state)
+            self._sun = None
         for ob, previous, page, created, original in reversed(self._saved_uvs):
             mesh = ob.data
             layer = mesh.uv_layers.get(self.uv_name)

@@ -1,8 +1,13 @@
 """Zenith's settings on Scene, Object and Light."""
 
+import math
+
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
+                       PointerProperty, StringProperty)
+
+from ..kernels import atmosphere as atmosphere_model
+from ..kernels import skylight as sky_model
 
 PRESETS = (
     ("draft", "Draft", "Few shadow rays: fast, noisy soft shadows"),
@@ -22,6 +27,130 @@ def _time_changed(self, context):
 
     if skylight.load_spec(context.scene) is not None:
         skylight.update_sky_time(context.scene)
+
+
+# The Sky panel's atmosphere parameters: (property, AtmosphereParameters field, factor) with
+# property = field x factor. Coefficients show per megametre (1e-6 / m), angles in radians.
+PER_MM = 1e6
+ATMOSPHERE_PROPERTIES = (
+    ("bottom_radius", "bottom_radius", 1.0), ("top_radius", "top_radius", 1.0),
+    ("solar_irradiance", "solar_irradiance", 1.0), ("sun_angular_radius", "sun_angular_radius", 1.0),
+    ("rayleigh_scattering", "rayleigh_scattering", PER_MM), ("rayleigh_scale_height", "rayleigh_scale_height", 1.0),
+    ("mie_extinction", "mie_extinction", PER_MM), ("mie_albedo", "mie_single_scattering_albedo", 1.0),
+    ("mie_scale_height", "mie_scale_height", 1.0), ("mie_g", "mie_g", 1.0),
+    ("ozone_absorption", "ozone_absorption", PER_MM), ("ozone_center", "ozone_center", 1.0),
+    ("ozone_half_width", "ozone_half_width", 1.0), ("ground_albedo", "ground_albedo", 1.0),
+    ("scattering_orders", "scattering_orders", 1),
+)
+
+
+def load_atmosphere_preset(props, name: str) -> None:
+    """Copy preset `name`'s parameters into the Sky panel's atmosphere fields."""
+    params = atmosphere_model.PRESETS[name]
+    for prop, field, factor in ATMOSPHERE_PROPERTIES:
+        value = getattr(params, field)
+        setattr(props, prop, tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor)
+    props.twilight_limit = math.asin(max(-1.0, min(1.0, params.mu_s_min)))
+
+
+def _atmosphere_preset_changed(self, context):
+    load_atmosphere_preset(self, self.atmosphere)
+
+
+def _sun_light_poll(self, ob):
+    return ob.type == "LIGHT" and ob.data.type == "SUN"
+
+
+def _earth(field):
+    return getattr(atmosphere_model.PRESETS["earth"], field)
+
+
+class ZenithSkySettings(bpy.types.PropertyGroup):
+    """The sky of the bake (Render Properties > Zenith Lightmaps > Sky); kernels.skylight.SkySpec
+    is built from these by addon.skylight.spec_from_scene."""
+
+    mode: EnumProperty(name="Sky", default="NONE",
+                       items=(("NONE", "None", "No sky light"),
+                              ("ATMOSPHERE", "Atmosphere", "Precomputed atmospheric scattering (Bruneton & Neyret)"),
+                              ("CIE", "CIE Sky", "A CIE standard general sky, level and colour from the atmosphere")))
+    cie_type: IntProperty(name="CIE Type", description="CIE S 011 standard general sky: 1 overcast .. "
+                          "12 clear .. 15 turbid with the sun", default=12, min=1, max=15)
+    sun_from: EnumProperty(name="Sun From", default="ANGLES",
+                           items=(("ANGLES", "Elevation and Azimuth", "The sun's direction in degrees"),
+                                  ("PLACE", "Place and Time", "Latitude, longitude, date and the Time of Day")))
+    sun_elevation: FloatProperty(name="Sun Elevation", subtype="ANGLE", default=math.radians(45.0),
+                                 min=-math.pi / 2, max=math.pi / 2)
+    sun_azimuth: FloatProperty(name="Sun Azimuth", description="Compass azimuth, clockwise from north (+Y)",
+                               subtype="ANGLE", default=math.radians(180.0), min=0.0, max=2.0 * math.pi)
+    latitude: FloatProperty(name="Latitude", description="Degrees north", default=48.85, min=-90.0, max=90.0)
+    longitude: FloatProperty(name="Longitude", description="Degrees east", default=2.35, min=-180.0, max=360.0)
+    timezone: FloatProperty(name="Time Zone", description="Hours east of Greenwich", default=2.0,
+                            min=-14.0, max=14.0)
+    year: IntProperty(name="Year", default=2024, min=1, max=9999)
+    month: IntProperty(name="Month", default=6, min=1, max=12)
+    day: IntProperty(name="Day", default=21, min=1, max=31)
+    strength: FloatProperty(name="Strength", description="Multiplies the sky's radiance", default=1.0, min=0.0,
+                            soft_max=10.0)
+    bands: IntProperty(name="SH Bands", description="Spherical-harmonic bands of the sky light",
+                       default=3, min=1, max=sky_model.MAX_BANDS)
+    degree: IntProperty(name="Fit Degree", description="Polynomial degree of the time-of-day fit",
+                        default=12, min=1, max=32)
+    window: EnumProperty(name="SH Window", default="NONE",
+                         items=(("NONE", "None", "No windowing"), ("HANN", "Hann", "Hann window against ringing"),
+                                ("LANCZOS", "Lanczos", "Lanczos sigma factors against ringing")))
+    prt: BoolProperty(name="Relightable (PRT)", description="Store transfer pages so the Time of Day relights "
+                      "the sky light without a re-bake", default=False)
+    interreflection: BoolProperty(name="Sky Bounce", description="One diffuse bounce of sky light in the "
+                                  "transfer (on by itself when the bake has bounces)", default=False)
+    sun_light: BoolProperty(name="Drive Sun Light", description="The sun light takes the atmosphere's sun: "
+                            "direction, colour and irradiance through the air", default=False)
+    sun_object: PointerProperty(name="Sun Light", type=bpy.types.Object, poll=_sun_light_poll,
+                                description="The sun light the sky drives (empty: the scene's only sun, "
+                                "or a new 'Zenith Sun')")
+    altitude: FloatProperty(name="Altitude", description="Viewer height above the ground", subtype="DISTANCE",
+                            default=0.0, min=0.0, soft_max=1e5)
+    table_sizes: EnumProperty(name="Tables", default="preview",
+                              items=tuple((k, k.title(), f"Atmosphere table sizes '{k}'")
+                                          for k in atmosphere_model.TABLE_PRESETS))
+    atmosphere: EnumProperty(name="Atmosphere", default="earth", update=_atmosphere_preset_changed,
+                             description="Load a preset's parameters into the fields below",
+                             items=tuple((k, k.title(), f"The '{k}' atmosphere") for k in atmosphere_model.PRESETS))
+    bottom_radius: FloatProperty(name="Planet Radius", subtype="DISTANCE", default=_earth("bottom_radius"),
+                                 min=1.0, soft_max=1e8)
+    top_radius: FloatProperty(name="Atmosphere Top", description="Radius of the atmosphere's top",
+                              subtype="DISTANCE", default=_earth("top_radius"), min=1.0, soft_max=1e8)
+    solar_irradiance: FloatVectorProperty(name="Solar Irradiance", description="Top-of-atmosphere, W/m^2/nm "
+                                          "at 680, 550, 440 nm", size=3, default=_earth("solar_irradiance"),
+                                          min=0.0, soft_max=10.0)
+    sun_angular_radius: FloatProperty(name="Sun Radius", subtype="ANGLE", default=_earth("sun_angular_radius"),
+                                      min=1e-5, max=0.49, precision=4)
+    rayleigh_scattering: FloatVectorProperty(name="Rayleigh Scattering", description="Per megametre (1e-6/m)",
+                                             size=3, precision=3, min=0.0, soft_max=100.0,
+                                             default=tuple(x * PER_MM for x in _earth("rayleigh_scattering")))
+    rayleigh_scale_height: FloatProperty(name="Rayleigh Scale Height", subtype="DISTANCE",
+                                         default=_earth("rayleigh_scale_height"), min=1.0, soft_max=1e5)
+    mie_extinction: FloatVectorProperty(name="Mie Extinction", description="Per megametre (1e-6/m)", size=3,
+                                        precision=3, min=0.0, soft_max=100.0,
+                                        default=tuple(x * PER_MM for x in _earth("mie_extinction")))
+    mie_albedo: FloatVectorProperty(name="Mie Albedo", description="Single-scattering albedo of the aerosol",
+                                    size=3, min=0.0, max=1.0, default=_earth("mie_single_scattering_albedo"))
+    mie_scale_height: FloatProperty(name="Mie Scale Height", subtype="DISTANCE", default=_earth("mie_scale_height"),
+                                    min=1.0, soft_max=1e5)
+    mie_g: FloatProperty(name="Mie g", description="Cornette-Shanks asymmetry", default=_earth("mie_g"),
+                         min=-0.999, max=0.999)
+    ozone_absorption: FloatVectorProperty(name="Ozone Absorption", description="Per megametre (1e-6/m) at the "
+                                          "layer's peak", size=3, precision=3, min=0.0, soft_max=100.0,
+                                          default=tuple(x * PER_MM for x in _earth("ozone_absorption")))
+    ozone_center: FloatProperty(name="Ozone Altitude", subtype="DISTANCE", default=_earth("ozone_center"),
+                                min=0.0, soft_max=1e5)
+    ozone_half_width: FloatProperty(name="Ozone Half Width", subtype="DISTANCE", default=_earth("ozone_half_width"),
+                                    min=1.0, soft_max=1e5)
+    ground_albedo: FloatVectorProperty(name="Ground Albedo", subtype="COLOR", size=3, min=0.0, max=1.0,
+                                       default=_earth("ground_albedo"))
+    scattering_orders: IntProperty(name="Scattering Orders", default=_earth("scattering_orders"), min=1, max=32)
+    twilight_limit: FloatProperty(name="Twilight Limit", description="Below this sun elevation the sky is night",
+                                  subtype="ANGLE", default=math.asin(_earth("mu_s_min")),
+                                  min=-math.pi / 2, max=math.radians(30.0))
 
 
 class Properties(bpy.types.PropertyGroup):
@@ -69,6 +198,7 @@ class ZenithSceneSettings(Properties):
                                "(animatable: scrubbing relights the sky light without a re-bake)",
                                default=12.0, min=0.0, max=24.0, update=_time_changed)
     last_report: StringProperty(name="Last Bake", default="")
+    sky: PointerProperty(type=ZenithSkySettings, name="Sky")
 
 
 class ZenithObjectSettings(Properties):
@@ -90,5 +220,5 @@ class ZenithLightSettings(Properties):
                                   default=1.0, min=0.0625, max=64.0)
 
 
-classes = (ZenithSceneSettings, ZenithObjectSettings, ZenithLightSettings)
+classes = (ZenithSkySettings, ZenithSceneSettings, ZenithObjectSettings, ZenithLightSettings)
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -68,19 +68,22 @@ def _channels(page) -> np.ndarray:
     return t
 
 
-def write_transfer_pages(folder: str, stem: str, transfer_pages) -> list[list[str]]:
-    """Write transfer pages as float32 RGB EXR UDIM tiles; returns files[group][page].
+def write_transfer_pages(folder: str, stem: str, transfer_pages) -> list[list[str | None]]:
+    """Write transfer pages as float32 RGB EXR UDIM tiles; returns files[group][page] (None
+    where no tile was written).
 
     transfer_pages: per lightmap page, (H, W, K) shadowed transfer (K = bands^2) or
-    (H, W, K, 3) interreflected transfer, rows from the bottom (writeback's convention).
-    Channels split into ceil(C / 3) files of three, zero-padded. Every file goes to a
-    temporary name first and all are renamed at the end, so earlier pages survive a failure;
-    tiles and groups left over from a larger earlier bake are removed.
+    (H, W, K, 3) interreflected transfer, rows from the bottom (writeback's convention), or None
+    for a page the sky cannot reach (no tile: its objects get no sky node). Channels split into
+    ceil(C / 3) files of three, zero-padded. Every file goes to a temporary name first and all
+    are renamed at the end, so earlier pages survive a failure; tiles and groups left over from
+    an earlier bake are removed.
     """
-    pages = [_channels(p) for p in transfer_pages]
-    if not pages:
+    pages = [None if p is None else _channels(p) for p in transfer_pages]
+    present = [k for k, p in enumerate(pages) if p is not None]
+    if not present:
         return []
-    channels = {p.shape[2] for p in pages}
+    channels = {pages[k].shape[2] for k in present}
     if len(channels) != 1:
         raise BakeError(f"transfer pages disagree on their channel count: {sorted(channels)}")
     count = channels.pop()
@@ -88,21 +91,31 @@ def write_transfer_pages(folder: str, stem: str, transfer_pages) -> list[list[st
 
     def items():
         for g in range(groups):
-            for k, page in enumerate(pages):
+            for k in present:
+                page = pages[k]
                 rgb = np.zeros(page.shape[:2] + (3,), np.float32)
                 part = page[..., 3 * g:3 * g + 3]
                 rgb[..., :part.shape[2]] = part
                 # Transfer is signed and small: float, not half.
                 yield transfer_tile_path(folder, stem, g, k), rgb, False
 
-    finals = writeback.write_all_or_none(items())
+    finals = iter(writeback.write_all_or_none(items()))
+    files = [[next(finals) if p is not None else None for p in pages] for _ in range(groups)]
     for g in range(groups):
+        for k, page in enumerate(pages):
+            stale = transfer_tile_path(folder, stem, g, k)
+            if page is None and os.path.exists(stale):
+                os.remove(stale)
         writeback.remove_tiles_from(lambda k, g=g: transfer_tile_path(folder, stem, g, k), len(pages))
     g = groups
-    while os.path.exists(transfer_tile_path(folder, stem, g, 0)):  # groups of a higher SH order
-        writeback.remove_tiles_from(lambda k, g=g: transfer_tile_path(folder, stem, g, k), 0)
+    while any(os.path.exists(transfer_tile_path(folder, stem, g, k)) for k in range(len(pages) + 1)):
+        for k in range(len(pages)):  # groups of a higher SH order
+            stale = transfer_tile_path(folder, stem, g, k)
+            if os.path.exists(stale):
+                os.remove(stale)
+        writeback.remove_tiles_from(lambda k, g=g: transfer_tile_path(folder, stem, g, k), len(pages))
         g += 1
-    return [finals[g * len(pages):(g + 1) * len(pages)] for g in range(groups)]
+    return files
 
 
 def load_transfer_images(files: list[list[str]]) -> list:
@@ -112,7 +125,7 @@ def load_transfer_images(files: list[list[str]]) -> list:
     for g, tiles in enumerate(files):
         name = f"{IMAGE_PREFIX}{g}"
         old = bpy.data.images.get(name)
-        image = bpy.data.images.load(tiles[0], check_existing=False)
+        image = bpy.data.images.load(next(t for t in tiles if t), check_existing=False)
         image.source = "TILED"
         image.colorspace_settings.name = "Non-Color"
         # Signed coefficients cancel in the dot product: half (Blender's render default for
@@ -387,6 +400,169 @@ def set_sky_world(scene, spec: sky_model.SkySpec, path: str, resolution: int = 1
 
 
 # ---------------------------------------------------------------------------------------------
+# The Sky panel's settings (scene.zenith.sky) and the sun light
+
+
+SUN_NAME = "Zenith Sun"
+
+
+def _atmosphere_overrides(props) -> dict:
+    """Fields of the panel's atmosphere that differ from its preset (float32 storage: 1e-5)."""
+    from .properties import ATMOSPHERE_PROPERTIES
+
+    preset = atmosphere_model.PRESETS[props.atmosphere]
+    out = {}
+    for prop, field, factor in ATMOSPHERE_PROPERTIES:
+        value = getattr(props, prop)
+        value = tuple(v / factor for v in value) if hasattr(value, "__len__") else value / factor
+        if not np.allclose(value, getattr(preset, field), rtol=1e-5, atol=0.0):
+            out[field] = value
+    mu_s_min = math.sin(props.twilight_limit)
+    if not math.isclose(mu_s_min, preset.mu_s_min, rel_tol=1e-5, abs_tol=1e-7):
+        out["mu_s_min"] = mu_s_min
+    return out
+
+
+def spec_from_scene(scene):
+    """The SkySpec the scene's Sky panel describes, or None for sky 'None'. Sun from place
+    and time: the date, the place and the scene's Time of Day."""
+    p = scene.zenith.sky
+    if p.mode == "NONE":
+        return None
+    fields = dict(kind=p.mode.lower(), cie_type=p.cie_type, atmosphere=p.atmosphere, table_sizes=p.table_sizes,
+                  altitude=p.altitude, bands=p.bands, degree=p.degree, window=p.window.lower(),
+                  strength=p.strength, prt=p.prt, interreflection=p.interreflection, sun_light=p.sun_light,
+                  atmosphere_overrides=_atmosphere_overrides(p))
+    if p.sun_from == "PLACE":
+        date = f"{p.year:04d}-{p.month:02d}-{p.day:02d} 12:00"
+        spec = sky_model.SkySpec.from_time(p.latitude, p.longitude, date, p.timezone, **fields)
+        return spec.at_time(scene.zenith.time_of_day)
+    return sky_model.SkySpec(sun_elevation_deg=math.degrees(p.sun_elevation),
+                             sun_azimuth_deg=math.degrees(p.sun_azimuth), **fields)
+
+
+def spec_to_scene(scene, spec) -> None:
+    """Show spec in the Sky panel (after a bake, so the panel says what was baked); None: 'None'."""
+    from .properties import ATMOSPHERE_PROPERTIES
+
+    p = scene.zenith.sky
+    if spec is None or spec.kind == "uniform":
+        p.mode = "NONE"
+        return
+    p.mode = spec.kind.upper()
+    p.cie_type = spec.cie_type
+    p.atmosphere = spec.atmosphere  # loads the preset's parameters; the overrides go on top
+    overrides = dict(spec.atmosphere_overrides)
+    for prop, field, factor in ATMOSPHERE_PROPERTIES:
+        if field in overrides:
+            value = overrides[field]
+            setattr(p, prop, tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor)
+    if "mu_s_min" in overrides:
+        p.twilight_limit = math.asin(max(-1.0, min(1.0, overrides["mu_s_min"])))
+    p.table_sizes, p.altitude, p.bands, p.degree = spec.table_sizes, spec.altitude, spec.bands, spec.degree
+    p.window, p.strength, p.prt = spec.window.upper(), spec.strength, spec.prt
+    p.interreflection, p.sun_light = spec.interreflection, spec.sun_light
+    if spec.latitude is not None and spec.date is not None:
+        p.sun_from = "PLACE"
+        p.latitude, p.longitude, p.timezone = spec.latitude, spec.longitude, spec.timezone_hours
+        p.year, p.month, p.day = (int(x) for x in spec.date.split("-"))
+    else:
+        p.sun_from = "ANGLES"
+        p.sun_elevation = math.radians(spec.sun_elevation_deg)
+        p.sun_azimuth = math.radians(spec.sun_azimuth_deg)
+
+
+def sun_object(scene, create: bool = False):
+    """The sun light the sky drives: the Sky panel's Sun Light, else the scene's only sun, else
+    one named "Zenith Sun"; with create, a new "Zenith Sun" when the scene has no sun.
+    Several suns and none chosen: BakeError. Returns (object or None, created)."""
+    chosen = scene.zenith.sky.sun_object
+    if chosen is not None and chosen.type == "LIGHT" and chosen.data.type == "SUN" and chosen.name in scene.objects:
+        return chosen, False
+    suns = [ob for ob in scene.objects if ob.type == "LIGHT" and ob.data.type == "SUN"]
+    named = [ob for ob in suns if ob.name == SUN_NAME]
+    if len(suns) == 1 or named:
+        return (named or suns)[0], False
+    if len(suns) > 1:
+        raise BakeError(f"the scene has {len(suns)} sun lights; choose the one the sky drives "
+                        "(Zenith Lightmaps > Sky > Sun Light)")
+    if not create:
+        return None, False
+    light = bpy.data.lights.new(SUN_NAME, "SUN")
+    ob = bpy.data.objects.new(SUN_NAME, light)
+    scene.collection.objects.link(ob)
+    ob.location = (0.0, 0.0, 10.0)
+    return ob, True
+
+
+def sun_state(ob) -> tuple:
+    """What drive_sun changes, to put back with restore_sun."""
+    light = ob.data
+    return (ob.matrix_world.copy(), tuple(light.color), float(light.energy), float(light.angle),
+            bool(getattr(light, "use_temperature", False)), float(light.exposure))
+
+
+def restore_sun(ob, state) -> None:
+    light = ob.data
+    ob.matrix_world, light.color, light.energy, light.angle = state[0], state[1], state[2], state[3]
+    if hasattr(light, "use_temperature"):
+        light.use_temperature = state[4]
+    light.exposure = state[5]
+
+
+def drive_sun(ob, spec, irradiance=None, cache_dir: str | None = None) -> np.ndarray:
+    """Point the sun light ob along spec's sun and give it the atmosphere's sun: strength =
+    the largest channel of the direct irradiance (kernels.skylight.sun_irradiance, W/m^2/nm
+    x sky strength, the sky's units), colour = irradiance / strength, angle = the sun's
+    angular diameter. irradiance: (3,) precomputed (the time-of-day fit's table), else it is
+    looked up in the atmosphere tables. Returns the irradiance (3,)."""
+    from mathutils import Matrix, Vector
+
+    if irradiance is None:
+        irradiance = sky_model.sun_irradiance(spec, cache_dir=cache_dir)[0]
+    e = np.clip(np.nan_to_num(np.asarray(irradiance, np.float64).reshape(3)), 0.0, None)
+    peak = float(e.max())
+    light = ob.data
+    light.energy = peak
+    light.color = tuple(float(x) for x in (e / peak if peak > 0.0 else np.ones(3)))
+    light.exposure = 0.0
+    if hasattr(light, "use_temperature"):
+        light.use_temperature = False
+    light.angle = 2.0 * float(spec.atmosphere_parameters().sun_angular_radius)
+    # A sun light shines along its local -Z: +Z towards the sun.
+    rotation = Vector(tuple(float(x) for x in spec.sun_direction)).to_track_quat("Z", "Y")
+    location, _, scale = ob.matrix_world.decompose()
+    ob.matrix_world = Matrix.LocRotScale(location, rotation, scale)
+    return e
+
+
+def apply_sky(scene, spec, world_path: str, cache_dir: str | None = None) -> bool:
+    """spec into the scene without a bake: the World shows it, the driven sun follows it, and a
+    relightable bake (the "Zenith Sky PRT" group) is relit with it, since transfer does not
+    depend on the sky. Returns True when the bake's sky light changed. A spec with more SH
+    bands than the baked transfer is a BakeError (that needs a re-bake)."""
+    if spec is None:
+        raise BakeError("the Sky panel's sky is None; choose Atmosphere or CIE Sky")
+    group = bpy.data.node_groups.get(GROUP_NAME)
+    relit = group is not None and "zenith_bands" in group and spec.prt
+    if relit and spec.bands > int(group["zenith_bands"]):
+        raise BakeError(f"the bake holds {int(group['zenith_bands'])} SH bands of transfer, the sky asks for "
+                        f"{spec.bands}; re-bake, or lower SH Bands")
+    world = sky_world_image(spec, cache_dir=cache_dir)  # computed before anything changes
+    if spec.sun_light:
+        ob, _ = sun_object(scene, create=True)
+        drive_sun(ob, spec, cache_dir=cache_dir)
+        scene.zenith.sky.sun_object = ob
+    if relit:
+        store_spec(scene, spec)
+        update_sky_time(scene, spec, cache_dir)
+    from . import sky
+
+    sky.set_world_background(scene, sky.write_sky_exr(world_path, world))
+    return relit
+
+
+# ---------------------------------------------------------------------------------------------
 # Time of day
 
 
@@ -468,6 +644,10 @@ def update_sky_time(scene, spec: sky_model.SkySpec | None = None, cache_dir: str
     fit = sky_fit(scene, spec, cache_dir)
     coefficients = fit.for_spec(spec)
     write_coefficients(coefficients)
+    if spec.sun_light and spec.prt:  # a static bake's sun stays where it was baked
+        ob, _ = sun_object(scene)
+        if ob is not None:
+            drive_sun(ob, spec, fit.sun_irradiance(spec.sun_elevation_deg, spec.strength), cache_dir)
     return spec, coefficients
 
 
@@ -517,6 +697,10 @@ def sky_cli_options(bake_parser: argparse.ArgumentParser) -> None:
     g.add_argument("--sky-bands", default=None, metavar="L", help="SH bands of the sky light (default 3)")
     g.add_argument("--prt", action="store_true",
                    help="store transfer pages and relight the sky in the materials (time of day without re-bake)")
+    g.add_argument("--sky-bounce", action="store_true",
+                   help="one diffuse bounce of sky light (on by itself with --bounces 1 or more)")
+    g.add_argument("--sun-light", action="store_true",
+                   help="drive the scene's sun light from the atmosphere: direction, colour, irradiance")
 
 
 def _parse_location(text):
@@ -549,16 +733,16 @@ def spec_from_args(args, default: sky_model.SkySpec | None = None):
     location = getattr(args, "location", None)
     atmosphere = getattr(args, "atmosphere", None)
     bands = getattr(args, "sky_bands", None)
-    prt = bool(getattr(args, "prt", False))
+    flags = {name: bool(getattr(args, name, False)) for name in ("prt", "sky_bounce", "sun_light")}
     if kind is not None:
         kind = str(kind).strip().lower()
         if kind == "none":
-            if any(v is not None for v in (cie_type, sun, when, location, atmosphere, bands)) or prt:
+            if any(v is not None for v in (cie_type, sun, when, location, atmosphere, bands)) or any(flags.values()):
                 raise BakeError("--sky none takes no other sky options")
             return None
         if kind not in ("atmosphere", "cie"):
             raise BakeError(f"--sky {args.sky!r}: choose from none, atmosphere, cie")
-    given = any(v is not None for v in (sun, when, location, atmosphere, bands)) or prt
+    given = any(v is not None for v in (sun, when, location, atmosphere, bands)) or any(flags.values())
     if kind is None:
         if default is not None:
             kind = default.kind
@@ -586,8 +770,9 @@ def spec_from_args(args, default: sky_model.SkySpec | None = None):
         if not 1 <= number <= sky_model.MAX_BANDS:
             raise BakeError(f"--sky-bands {number} must be 1..{sky_model.MAX_BANDS}")
         fields["bands"] = number
-    if prt:
-        fields["prt"] = True
+    for flag, field in (("prt", "prt"), ("sky_bounce", "interreflection"), ("sun_light", "sun_light")):
+        if flags[flag]:
+            fields[field] = True
     if sun is not None and when is not None:
         raise BakeError("--sun and --time exclude each other: give the sun or the time")
     if location is not None and when is None:

@@ -27,7 +27,8 @@ class BakeResult:
     coverage: list  # (H, W) bool per page, texels lit by a triangle (before dilation)
     stats: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
-    transfer_pages: list | None = None  # (H, W, K) or (H, W, K, 3) SH transfer per page (PRT sky)
+    # (H, W, K) or (H, W, K, 3) SH transfer per page (PRT sky); None for a page the sky cannot reach
+    transfer_pages: list | None = None
 
 
 class Phases:
@@ -237,7 +238,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
 
         phases.begin("sky")
         reflect = None
-        if getattr(sky, "interreflection", False):
+        if sky.interreflection or settings.bounces > 0:  # sky light feeds the bounce
             reflect = {"albedo_per_triangle": np.concatenate([m.albedo[usable[id(m)]] for m in casters])}
         sky_light, transfer = skylight.static_sky_light(
             tracer, points, normals, geo, sky, rays=settings.sky_rays, rng=rng, interreflection=reflect,
@@ -249,6 +250,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
 
     phases.begin("post")
     pages, coverages, transfer_pages = [], [], []
+    sky_reached: set = set()
     offset = 0
     for page, width, height, cover, valid, uv_page, members in pages_texels:
         count = int(valid.sum())
@@ -272,8 +274,18 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         coverages.append(mask)
         if transfer is not None:
             flat_t = transfer.reshape(len(transfer), -1)
+            page_t = flat_t[offset - count:offset]
+            # Which objects the sky reaches: a texel with any escaping ray has T_00 > 0.
+            lit = np.abs(page_t).max(axis=1) > 0.0 if count else np.zeros(0, bool)
+            ends = np.cumsum([int(usable[id(targets[i])].sum()) for i, _ in members])
+            owner = np.searchsorted(ends, cover.triangle[valid], side="right")
+            for j in np.unique(owner[lit]):
+                sky_reached.add(targets[members[j][0]].name)
+            if not lit.any():  # no page for what the sky cannot reach
+                transfer_pages.append(None)
+                continue
             t_image = np.zeros((height * width, flat_t.shape[1]), np.float32)
-            t_image[cover.texel[valid]] = flat_t[offset - count:offset]
+            t_image[cover.texel[valid]] = page_t
             t_image, _ = post.dilate(t_image.reshape(height, width, -1), mask, max(settings.padding, 1) + 2)
             t_image = post.stitch_seams(t_image, seam_a, seam_b, nonnegative=False)
             transfer_pages.append(t_image.reshape((height, width) + transfer.shape[1:]))
@@ -303,6 +315,10 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
     }
     if indirect_stats is not None:
         stats["indirect"] = {k: v for k, v in indirect_stats.items() if k != "phase_seconds"}
+    if transfer is not None:
+        stats["sky_unreached_objects"] = [m.name for m in targets if m.name not in sky_reached]
+        if not sky_reached:
+            warnings.append("the sky reaches none of the baked objects: no sky transfer pages")
     result = BakeResult(pages, coverages, stats, warnings)
     result.transfer_pages = transfer_pages if transfer is not None else None
     return result

@@ -61,6 +61,63 @@ def _number(value, what):
     return x
 
 
+# AtmosphereParameters fields a spec may override: (name, channels); 0 channels is a scalar.
+ATMOSPHERE_FIELDS = {f.name: 3 if isinstance(f.default, tuple) else 0 for f in dataclasses.fields(atmosphere.AtmosphereParameters) if f.name != "wavelengths_nm"}
+
+
+def _overrides(pairs) -> tuple:
+    """atmosphere_overrides as sorted ((name, float or (r, g, b)), ...); a dict, pairs or JSON
+    lists in; unknown names and malformed values are a BakeError."""
+    items = pairs.items() if isinstance(pairs, dict) else (pairs or ())
+    out = {}
+    for item in items:
+        try:
+            name, value = item
+        except (TypeError, ValueError):
+            raise BakeError(f"atmosphere override {item!r}: expected (name, value)") from None
+        if name not in ATMOSPHERE_FIELDS:
+            raise BakeError(f"unknown atmosphere parameter {name!r}; choose from {', '.join(ATMOSPHERE_FIELDS)}")
+        if ATMOSPHERE_FIELDS[name]:
+            values = np.atleast_1d(np.asarray(value, dtype=object))
+            if values.shape != (3,):
+                raise BakeError(f"atmosphere {name} {value!r}: expected three values (R, G, B)")
+            out[name] = tuple(_number(v, f"atmosphere {name}") for v in values)
+        elif name == "scattering_orders":
+            out[name] = int(_number(value, f"atmosphere {name}"))
+        else:
+            out[name] = _number(value, f"atmosphere {name}")
+    return tuple(sorted(out.items()))
+
+
+def validate_atmosphere(p: atmosphere.AtmosphereParameters) -> None:
+    """A BakeError naming the first parameter that no atmosphere can have."""
+    def channels(name, low=0.0, high=math.inf):
+        values = np.asarray(getattr(p, name), np.float64)
+        if not (np.all(np.isfinite(values)) and np.all(values >= low) and np.all(values <= high)):
+            raise BakeError(f"atmosphere {name} {tuple(values)} must lie in [{low:g}, {high:g}]")
+
+    if not p.bottom_radius > 0.0:
+        raise BakeError(f"atmosphere bottom_radius {p.bottom_radius:g} m must be positive")
+    if not p.top_radius > p.bottom_radius:
+        raise BakeError(f"atmosphere top_radius {p.top_radius:g} m must lie above bottom_radius "
+                        f"{p.bottom_radius:g} m")
+    for name in ("rayleigh_scale_height", "mie_scale_height", "ozone_half_width"):
+        if not getattr(p, name) > 0.0:
+            raise BakeError(f"atmosphere {name} {getattr(p, name):g} m must be positive")
+    for name in ("rayleigh_scattering", "mie_extinction", "ozone_absorption", "solar_irradiance"):
+        channels(name)
+    channels("mie_single_scattering_albedo", 0.0, 1.0)
+    channels("ground_albedo", 0.0, 1.0)
+    if not -0.999 <= p.mie_g <= 0.999:
+        raise BakeError(f"atmosphere mie_g {p.mie_g:g} must lie in [-0.999, 0.999]")
+    if not 1 <= p.scattering_orders <= 32:
+        raise BakeError(f"atmosphere scattering_orders {p.scattering_orders} must be 1..32")
+    if not 0.0 < p.sun_angular_radius < 0.5:
+        raise BakeError(f"atmosphere sun_angular_radius {p.sun_angular_radius:g} rad must lie in (0, 0.5)")
+    if not -1.0 <= p.mu_s_min < 0.5:
+        raise BakeError(f"atmosphere mu_s_min {p.mu_s_min:g} must lie in [-1, 0.5)")
+
+
 @dataclass(frozen=True)
 class SkySpec:
     """Everything that fixes the sky light of one bake; JSON round-trips (`to_json`).
@@ -75,6 +132,11 @@ class SkySpec:
     materials (True) or add the sky at this one time into the lightmap (False).
     latitude, longitude (deg), timezone_hours, date 'YYYY-MM-DD', time_hours (local clock): the
     place and time the sun came from, when it came from one (`from_time`, `at_time`).
+    atmosphere_overrides: ((field, value), ...) of atmosphere.AtmosphereParameters replacing the
+    preset's values (the Sky panel's own atmosphere); `atmosphere_parameters` applies them.
+    interreflection: PRT transfer with one diffuse bounce of sky light (the talk's "GI look");
+    the bake turns it on by itself when it has bounces. sun_light: the scene's sun light takes
+    its direction, colour and irradiance from the atmosphere (`sun_irradiance`).
     """
 
     kind: str = "cie"
@@ -94,6 +156,9 @@ class SkySpec:
     timezone_hours: float = 0.0
     date: str | None = None
     time_hours: float | None = None
+    atmosphere_overrides: tuple = ()
+    interreflection: bool = False
+    sun_light: bool = False
 
     def __post_init__(self):
         if self.kind not in SKY_KINDS:
@@ -123,6 +188,22 @@ class SkySpec:
         object.__setattr__(self, "bands", int(self.bands))
         object.__setattr__(self, "degree", int(self.degree))
         object.__setattr__(self, "sun_azimuth_deg", float(self.sun_azimuth_deg) % 360.0)
+        object.__setattr__(self, "atmosphere_overrides", _overrides(self.atmosphere_overrides))
+        object.__setattr__(self, "interreflection", bool(self.interreflection))
+        object.__setattr__(self, "sun_light", bool(self.sun_light))
+        if self.atmosphere_overrides:
+            validate_atmosphere(self.atmosphere_parameters())
+
+    def atmosphere_parameters(self) -> atmosphere.AtmosphereParameters:
+        """The preset's parameters with atmosphere_overrides applied."""
+        base = atmosphere.PRESETS[self.atmosphere]
+        return dataclasses.replace(base, **dict(self.atmosphere_overrides)) if self.atmosphere_overrides else base
+
+    def atmosphere_key(self) -> str:
+        """The preset's name, or name + parameter hash when the spec overrides any of them."""
+        if not self.atmosphere_overrides:
+            return self.atmosphere
+        return f"{self.atmosphere}+{self.atmosphere_parameters().key()}"
 
     # -- time of day --
 
@@ -188,7 +269,7 @@ class SkySpec:
         degree = self.degree if degree is None else int(degree)
         if self.kind == "uniform":
             return f"uniform/b{bands}"
-        parts = [self.kind, self.atmosphere, self.table_sizes, f"{self.altitude:.6g}", f"b{bands}", f"d{degree}"]
+        parts = [self.kind, self.atmosphere_key(), self.table_sizes, f"{self.altitude:.6g}", f"b{bands}", f"d{degree}"]
         if self.kind == "cie":
             parts.insert(1, f"type{self.cie_type}")
         return "/".join(parts)
@@ -204,11 +285,12 @@ _LOCK = threading.Lock()
 
 def atmosphere_tables(spec: SkySpec, cache_dir: str | None = None) -> atmosphere.AtmosphereTables:
     """The precomputed tables of spec's atmosphere and table sizes, kept in memory."""
-    key = (spec.atmosphere, spec.table_sizes)
+    params = spec.atmosphere_parameters()
+    key = (params.key(), spec.table_sizes)
     with _LOCK:
         tables = _TABLES.get(key)
         if tables is None:
-            tables = atmosphere.precompute(spec.atmosphere, spec.table_sizes, cache_dir)
+            tables = atmosphere.precompute(params, spec.table_sizes, cache_dir)
             _TABLES[key] = tables
     return tables
 
@@ -218,7 +300,7 @@ def lowest_sun_elevation_deg(spec: SkySpec) -> float:
     (cos 102 deg for Earth, -12 deg, nautical twilight)."""
     if spec.kind == "uniform":
         return -90.0
-    mu_s_min = atmosphere.PRESETS[spec.atmosphere].mu_s_min
+    mu_s_min = spec.atmosphere_parameters().mu_s_min
     return float(np.degrees(np.arcsin(np.clip(mu_s_min, -1.0, 1.0))))
 
 
@@ -252,6 +334,20 @@ def zenith_radiance(spec: SkySpec, cache_dir: str | None = None) -> np.ndarray:
     e = horizontal_irradiance(spec, spec.sun_elevation_deg, cache_dir)[0]
     relative = cie.horizontal_irradiance_relative(spec.cie_type, _cie_sun(spec), CIE_QUADRATURE)
     return e / relative * spec.strength
+
+
+def sun_irradiance(spec: SkySpec, elevations_deg=None, cache_dir: str | None = None) -> np.ndarray:
+    """The direct sun's irradiance (K, 3) on a plane facing it, W/m^2/nm, strength included:
+    top-of-atmosphere solar irradiance x transmittance to the sun at spec.altitude, times the
+    fraction of the disc above the horizon (atmosphere.sun_irradiance), for suns at
+    elevations_deg (K,) (default spec's own). In the sky's units, so a Blender sun light of this
+    strength and colour lights the scene as the sky's sun does. Uniform sky: BakeError (no sun)."""
+    if spec.kind == "uniform":
+        raise BakeError("a uniform sky has no sun to drive the sun light; choose --sky atmosphere or cie")
+    el = np.atleast_1d(np.asarray(spec.sun_elevation_deg if elevations_deg is None else elevations_deg,
+                                  np.float64))
+    tables = atmosphere_tables(spec, cache_dir)
+    return atmosphere.sun_irradiance(tables, float(spec.altitude), sun_direction(el, 0.0)) * spec.strength
 
 
 def sky_radiance(spec: SkySpec, dirs, cache_dir: str | None = None) -> np.ndarray:
@@ -348,22 +444,33 @@ class SkyFit:
     fit_error: float
     holdout_error: float
     level_error: float
+    sun_level: np.ndarray | None = None  # (M, 3) sun_irradiance at level_elevations_deg, strength 1
 
-    def horizontal_irradiance(self, elevation_deg: float) -> np.ndarray:
-        """Interpolated level (3,) at one sun elevation (deg); 0 below the table (night)."""
+    def _interpolate(self, table: np.ndarray, elevation_deg: float) -> np.ndarray:
         el = float(elevation_deg)
         nodes = self.level_elevations_deg
         if el < nodes[0] - 1e-9:
             return np.zeros(3)
         el = min(el, float(nodes[-1]))
-        positive = self.level > 0.0
+        positive = table > 0.0
         out = np.empty(3)
         for c in range(3):
             if positive[:, c].all():
-                out[c] = np.exp(np.interp(el, nodes, np.log(self.level[:, c])))
+                out[c] = np.exp(np.interp(el, nodes, np.log(table[:, c])))
             else:
-                out[c] = np.interp(el, nodes, self.level[:, c])
+                out[c] = np.interp(el, nodes, table[:, c])
         return out
+
+    def horizontal_irradiance(self, elevation_deg: float) -> np.ndarray:
+        """Interpolated level (3,) at one sun elevation (deg); 0 below the table (night)."""
+        return self._interpolate(self.level, elevation_deg)
+
+    def sun_irradiance(self, elevation_deg: float, strength: float = 1.0) -> np.ndarray | None:
+        """Interpolated direct sun irradiance (3,) (`sun_irradiance`), or None when the fit
+        has no sun table (uniform sky, or a fit stored by an older Zenith)."""
+        if self.sun_level is None:
+            return None
+        return self._interpolate(self.sun_level, elevation_deg) * float(strength)
 
     def shape(self, elevation_deg: float) -> np.ndarray:
         """Polynomial shape (bands^2, C) at azimuth 0."""
@@ -389,14 +496,16 @@ class SkyFit:
         return {"kind": self.kind, "key": self.key, "bands": self.bands, "degree": self.degree,
                 "elevation_range_deg": list(self.elevation_range_deg), "chebyshev": self.chebyshev.tolist(),
                 "level_elevations_deg": self.level_elevations_deg.tolist(), "level": self.level.tolist(),
-                "fit_error": self.fit_error, "holdout_error": self.holdout_error, "level_error": self.level_error}
+                "fit_error": self.fit_error, "holdout_error": self.holdout_error, "level_error": self.level_error,
+                "sun_level": None if self.sun_level is None else self.sun_level.tolist()}
 
     @classmethod
     def from_dict(cls, data: dict) -> "SkyFit":
         return cls(data["kind"], data["key"], int(data["bands"]), int(data["degree"]),
                    tuple(data["elevation_range_deg"]), np.asarray(data["chebyshev"], np.float64),
                    np.asarray(data["level_elevations_deg"], np.float64), np.asarray(data["level"], np.float64),
-                   float(data["fit_error"]), float(data["holdout_error"]), float(data["level_error"]))
+                   float(data["fit_error"]), float(data["holdout_error"]), float(data["level_error"]),
+                   None if data.get("sun_level") is None else np.asarray(data["sun_level"], np.float64))
 
 
 def _table_kinks_deg(spec: SkySpec, low: float, cache_dir=None) -> np.ndarray:
@@ -469,7 +578,9 @@ def sky_fit_table(spec: SkySpec, bands: int | None = None, degree: int | None = 
         chebyshev = np.polynomial.chebyshev.chebfit(x, flat, degree).reshape(degree + 1, bands * bands, 3)
         fitted = np.polynomial.chebyshev.chebval(x, chebyshev.reshape(degree + 1, -1)).T
         fit_error = float(np.max(np.linalg.norm(fitted - flat, axis=1) / np.linalg.norm(flat, axis=1)))
-    fit = SkyFit(spec.kind, key, bands, degree, (e0, e1), chebyshev, level_nodes, level, fit_error, 0.0, 0.0)
+    sun_level = sun_irradiance(dataclasses.replace(spec, strength=1.0), level_nodes, cache_dir)
+    fit = SkyFit(spec.kind, key, bands, degree, (e0, e1), chebyshev, level_nodes, level, fit_error, 0.0, 0.0,
+                 sun_level)
 
     level_mid = 0.5 * (level_nodes[1:] + level_nodes[:-1])
     day = level_mid >= 0.0

@@ -1,5 +1,15 @@
 """What Zenith's buttons do."""
 
-from . import bake
+from . import bake, sky
 
-register, unregister = bake.register, bake.unregister
+_modules = (bake, sky)
+
+
+def register():
+    for module in _modules:
+        module.register()
+
+
+def unregister():
+    for module in reversed(_modules):
+        module.unregister()

@@ -114,7 +114,7 @@ class ZENITH_OT_unwrap(bpy.types.Operator):
 
     def execute(self, context):
         try:
-            job = BakeJob(context)
+            job = BakeJob(context, sky=None)  # UVs only: the sky and its sun stay as they are
             job.gather()
             job.unwrap()
             job.apply_uvs_and_snapshot()

@@ -1,4 +1,5 @@
-"""The Zenith panel in Render Properties, and its Object and Light subpanels."""
+"""The Zenith panel in Render Properties (with its Sky and Atmosphere subpanels), and the
+Object and Light panels."""
 
 import bpy
 
@@ -22,7 +23,6 @@ class ZENITH_PT_render(bpy.types.Panel):
         layout.prop(props, "uv_name")
         layout.prop(props, "output_dir")
         layout.prop(props, "show_baked")
-        layout.prop(props, "time_of_day")
         row = layout.row(align=True)
         row.operator("zenith.bake", icon="RENDER_STILL")
         row.operator("zenith.unwrap", icon="UV")
@@ -30,6 +30,80 @@ class ZENITH_PT_render(bpy.types.Panel):
         layout.operator("zenith.shadow_preview", icon="LIGHT_SUN")
         if props.last_report:
             layout.label(text=props.last_report, icon="INFO")
+
+
+class ZENITH_PT_sky(bpy.types.Panel):
+    bl_label = "Sky"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+    bl_parent_id = "ZENITH_PT_render"
+
+    def draw(self, context):
+        scene = context.scene
+        sky = scene.zenith.sky
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(sky, "mode")
+        if sky.mode == "NONE":
+            return
+        if sky.mode == "CIE":
+            layout.prop(sky, "cie_type")
+        layout.prop(sky, "sun_from")
+        col = layout.column(align=True)
+        if sky.sun_from == "ANGLES":
+            col.prop(sky, "sun_elevation")
+            col.prop(sky, "sun_azimuth")
+        else:
+            col.prop(sky, "latitude")
+            col.prop(sky, "longitude")
+            col.prop(sky, "timezone")
+            row = layout.row(align=True)
+            row.prop(sky, "year")
+            row.prop(sky, "month")
+            row.prop(sky, "day")
+        layout.prop(scene.zenith, "time_of_day")
+        layout.prop(sky, "strength")
+        layout.prop(sky, "altitude")
+        layout.prop(sky, "sun_light")
+        if sky.sun_light:
+            layout.prop(sky, "sun_object")
+        col = layout.column(heading="Light")
+        col.prop(sky, "prt")
+        col.prop(sky, "interreflection")
+        layout.prop(sky, "bands")
+        layout.prop(sky, "degree")
+        layout.prop(sky, "window")
+        layout.prop(sky, "table_sizes")
+        layout.operator("zenith.update_sky", icon="WORLD")
+
+
+class ZENITH_PT_sky_atmosphere(bpy.types.Panel):
+    bl_label = "Atmosphere"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+    bl_parent_id = "ZENITH_PT_sky"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene.zenith.sky.mode != "NONE"
+
+    def draw(self, context):
+        sky = context.scene.zenith.sky
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(sky, "atmosphere", text="Preset")
+        for group in (("bottom_radius", "top_radius"),
+                      ("rayleigh_scattering", "rayleigh_scale_height"),
+                      ("mie_extinction", "mie_albedo", "mie_scale_height", "mie_g"),
+                      ("ozone_absorption", "ozone_center", "ozone_half_width"),
+                      ("ground_albedo", "solar_irradiance", "sun_angular_radius", "scattering_orders",
+                       "twilight_limit")):
+            col = layout.column(align=True)
+            for name in group:
+                col.prop(sky, name)
 
 
 class ZENITH_PT_object(bpy.types.Panel):
@@ -66,5 +140,5 @@ class ZENITH_PT_light(bpy.types.Panel):
         self.layout.prop(context.light.zenith, "shadow_samples")
 
 
-classes = (ZENITH_PT_render, ZENITH_PT_object, ZENITH_PT_light)
+classes = (ZENITH_PT_render, ZENITH_PT_sky, ZENITH_PT_sky_atmosphere, ZENITH_PT_object, ZENITH_PT_light)
 register, unregister = bpy.utils.register_classes_factory(classes)

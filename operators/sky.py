@@ -1,0 +1,41 @@
+"""Update Sky: the Sky panel's sky into the World, the sun light and a relightable bake."""
+
+import os
+
+import bpy
+
+from ..kernels.scene import BakeError
+
+
+class ZENITH_OT_update_sky(bpy.types.Operator):
+    """Show the Sky panel's sky without a re-bake: the World background, the driven sun light,
+    and the sky light of a relightable (PRT) bake"""
+
+    bl_idname = "zenith.update_sky"
+    bl_label = "Update Sky"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from ..addon import skylight
+        from ..addon.bake import output_folder
+
+        scene = context.scene
+        try:
+            folder = output_folder(scene)
+            os.makedirs(folder, exist_ok=True)
+            relit = skylight.apply_sky(scene, skylight.spec_from_scene(scene),
+                                       os.path.join(folder, bpy.path.clean_name(scene.name) + "_lightmap_sky.exr"),
+                                       cache_dir=os.path.join(folder, ".zenith_cache"))
+        except (BakeError, OSError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        if not relit:
+            self.report({"WARNING"}, "Zenith: World and sun updated; the lightmaps hold the sky they were "
+                        "baked with (bake with Relightable on to change the sky without a re-bake)")
+        else:
+            self.report({"INFO"}, "Zenith: sky light relit without a re-bake")
+        return {"FINISHED"}
+
+
+classes = (ZENITH_OT_update_sky,)
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -1,0 +1,218 @@
+"""The Sky panel's settings, the sun light the atmosphere drives, sky light in the bounce, and
+no sky pages for what the sky cannot reach."""
+
+import dataclasses
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+from scenes import box, diffuse_material, plane
+from test_workflow import run_cli
+
+
+def test_the_panel_exposes_every_atmosphere_parameter_and_presets_load_exactly(zenith, empty_scene):
+    from bl_ext.user_default.zenith.addon import properties, skylight
+    from bl_ext.user_default.zenith.kernels import atmosphere, skylight as sky_model
+
+    exposed = {field for _, field, _ in properties.ATMOSPHERE_PROPERTIES} | {"mu_s_min"}  # twilight_limit
+    assert exposed == set(sky_model.ATMOSPHERE_FIELDS)
+    sky = empty_scene.zenith.sky
+    sky.mode = "ATMOSPHERE"
+    for name, params in atmosphere.PRESETS.items():
+        sky.atmosphere = name  # loads the preset into the fields
+        spec = skylight.spec_from_scene(empty_scene)
+        assert spec.atmosphere == name and spec.atmosphere_overrides == ()  # float32 fields read back as the preset
+        assert spec.atmosphere_parameters() == params
+    sky.atmosphere = "mars"
+    sky.mie_g = 0.5
+    sky.rayleigh_scattering = (1.0, 2.0, 3.0)  # per megametre
+    params = skylight.spec_from_scene(empty_scene).atmosphere_parameters()
+    assert params.mie_g == pytest.approx(0.5) and params.bottom_radius == atmosphere.PRESETS["mars"].bottom_radius
+    np.testing.assert_allclose(params.rayleigh_scattering, (1e-6, 2e-6, 3e-6), rtol=1e-6)
+    sky.top_radius = sky.bottom_radius - 1.0
+    with pytest.raises(Exception, match="top_radius"):
+        skylight.spec_from_scene(empty_scene)
+
+
+def test_a_spec_round_trips_through_the_panel(zenith, empty_scene):
+    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.kernels import skylight as sky_model
+
+    placed = sky_model.SkySpec.from_time(-33.9, 18.4, "2024-12-21 17:30", 2.0, kind="cie", cie_type=7, bands=4,
+                                         table_sizes="draft", prt=True, interreflection=True, strength=2.5,
+                                         atmosphere="hazy", atmosphere_overrides={"ground_albedo": (0.3, 0.2, 0.1)})
+    by_angles = sky_model.SkySpec(kind="atmosphere", sun_elevation_deg=-4.0, sun_azimuth_deg=271.0, altitude=120.0,
+                                  window="hann", sun_light=True, degree=9, atmosphere="alien")
+    for spec in (placed, by_angles):
+        skylight.spec_to_scene(empty_scene, spec)
+        if spec.time_hours is not None:
+            empty_scene.zenith.time_of_day = spec.time_hours
+        back = skylight.spec_from_scene(empty_scene)
+        for f in dataclasses.fields(spec):
+            a, b = getattr(spec, f.name), getattr(back, f.name)
+            if f.name == "atmosphere_overrides":
+                assert dict(a).keys() == dict(b).keys()
+                for key in dict(a):
+                    np.testing.assert_allclose(dict(a)[key], dict(b)[key], rtol=1e-6)
+            elif isinstance(a, float):
+                assert b == pytest.approx(a, abs=1e-4), f.name
+            else:
+                assert a == b, f.name
+    skylight.spec_to_scene(empty_scene, None)
+    assert skylight.spec_from_scene(empty_scene) is None
+
+
+def _open_floor(size=4.0, albedo=0.8):
+    return plane("Floor", (size, size), (0, 0, 0), material=diffuse_material("Floor", (albedo,) * 3))
+
+
+def test_the_atmosphere_drives_the_sun_light_and_the_bake_sees_it(zenith, empty_scene, tmp_path):
+    """An open floor under the atmosphere with the sun driven: the sun light points at the sun,
+    its strength x colour is F T (the atmosphere's transmittance), and the texel holds
+    (E_sun sin(elevation) + E_sky) / pi with E_sky the cosine lobe against the sky's SH."""
+    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import atmosphere, sh, skylight as sky_model
+
+    _open_floor()
+    sky = empty_scene.zenith.sky
+    sky.mode, sky.sun_from, sky.table_sizes, sky.sun_light = "ATMOSPHERE", "ANGLES", "draft", True
+    sky.sun_elevation, sky.sun_azimuth = math.radians(30.0), math.radians(135.0)
+    job = BakeJob(bpy.context, "preview", str(tmp_path))
+    job.run_blocking()
+    spec = job.sky
+    sun = bpy.data.objects["Zenith Sun"]
+    assert sky.sun_object == sun
+    shines = -np.array(sun.matrix_world.to_3x3().col[2])
+    np.testing.assert_allclose(shines, -spec.sun_direction, atol=1e-6)
+    tables = sky_model.atmosphere_tables(spec, job.cache_dir)
+    vertical = atmosphere.sun_irradiance(tables, 0.0, spec.sun_direction)[0]
+    e_sun = np.array(sun.data.color) * sun.data.energy
+    np.testing.assert_allclose(e_sun, vertical, rtol=1e-5)
+    transmittance = e_sun / np.array(atmosphere.PRESETS["earth"].solar_irradiance)
+    assert 1.0 > transmittance[0] > transmittance[1] > transmittance[2] > 0.5  # blue scatters out of the beam
+    assert sun.data.angle == pytest.approx(2 * atmosphere.PRESETS["earth"].sun_angular_radius, rel=1e-6)
+
+    e_sky = sh.irradiance(sky_model.sky_sh(spec, cache_dir=job.cache_dir), np.array([[0.0, 0.0, 1.0]]))[0]
+    expected = (e_sun * math.sin(math.radians(30.0)) + e_sky) / math.pi
+    texels = job.result.pages[0][job.result.coverage[0]]
+    print(f"sun + sky texel / closed form: {texels.mean(axis=0) / expected}")
+    np.testing.assert_allclose(texels.mean(axis=0), expected, rtol=0.01)
+
+    # A bake that fails after driving the sun takes the sun back out.
+    before = len(bpy.data.objects)
+    bpy.data.objects.remove(sun)
+    sky.sun_object = None
+    job = BakeJob(bpy.context, "preview", str(tmp_path))
+    job.gather()
+    job.unwrap()
+    job.apply_uvs_and_snapshot()
+    assert "Zenith Sun" in bpy.data.objects
+    job.rollback()
+    assert "Zenith Sun" not in bpy.data.objects and len(bpy.data.objects) == before - 1
+
+
+def test_a_users_sun_is_driven_and_put_back_when_the_bake_fails(zenith, empty_scene, tmp_path):
+    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    _open_floor()
+    light = bpy.data.lights.new("My Sun", "SUN")
+    light.energy, light.color = 3.0, (1.0, 0.5, 0.25)
+    mine = bpy.data.objects.new("My Sun", light)
+    empty_scene.collection.objects.link(mine)
+    mine.rotation_euler = (0.3, 0.2, 0.1)
+    bpy.context.view_layer.update()
+    before = (mine.matrix_world.copy(), tuple(light.color), light.energy)
+    sky = empty_scene.zenith.sky
+    sky.mode, sky.table_sizes, sky.sun_light = "CIE", "draft", True
+    job = BakeJob(bpy.context, "draft", str(tmp_path))
+    job.gather()
+    job.unwrap()
+    job.apply_uvs_and_snapshot()
+    assert light.energy != before[2] and "Zenith Sun" not in bpy.data.objects  # the scene's one sun is driven
+    job.rollback()
+    assert (mine.matrix_world, tuple(light.color), light.energy) == before
+    second = bpy.data.objects.new("Other Sun", bpy.data.lights.new("Other Sun", "SUN"))
+    empty_scene.collection.objects.link(second)
+    with pytest.raises(Exception, match="2 sun lights"):
+        BakeJob(bpy.context, "draft", str(tmp_path)).run_blocking()
+    assert (mine.matrix_world, tuple(light.color), light.energy) == before
+
+
+def test_sky_light_feeds_the_bounce(zenith, empty_scene, tmp_path):
+    """A small wall on a wide floor of albedo rho under a uniform sky of radiance L: the wall's
+    upper half-hemisphere sees the sky, its lower half the floor, whose radiance is rho L.
+    Direct only a texel holds L / 2; with a bounce L (1 + rho) / 2."""
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import skylight as sky_model
+
+    rho, radiance = 0.6, 2.0
+    floor = _open_floor(size=400.0, albedo=rho)
+    floor.zenith.include = False
+    floor.zenith.shadows_only = True  # reflects, gets no lightmap
+    # A small wall high above the floor: the floor under it sees the whole sky.
+    wall = plane("Wall", (0.2, 0.2), (0, 0, 1.0), rotation=(math.pi / 2, 0, 0), material=diffuse_material("W"))
+    wall.zenith.resolution_scale = 16.0
+    spec = sky_model.SkySpec(kind="uniform", strength=radiance)
+    means = []
+    for bounces in (0, 1):
+        job = BakeJob(bpy.context, "preview", str(tmp_path / str(bounces)), bounces=bounces, sky=spec)
+        job.run_blocking()
+        means.append(job.result.pages[0][job.result.coverage[0]].mean(axis=0))
+    print(f"wall under a uniform sky: {means[0] / (radiance / 2)} of L/2 direct, "
+          f"{means[1] / (radiance * (1 + rho) / 2)} of L(1+rho)/2 with the bounce")
+    np.testing.assert_allclose(means[0], radiance / 2, rtol=0.02)
+    np.testing.assert_allclose(means[1], radiance * (1 + rho) / 2, rtol=0.03)
+
+
+def _object_texels(job, ob):
+    """The texels of ob's lightmap UVs (triangle centres' texels are inside its charts)."""
+    from scenes import object_texels
+
+    page = int(ob["zenith_page"]) if "zenith_page" in ob else 0
+    height, width = job.result.pages[page].shape[:2]
+    mask = object_texels([ob], job.uv_name, width, height) & job.result.coverage[page]
+    return job.result.pages[page][mask]
+
+
+def test_no_sky_pages_or_nodes_for_what_the_sky_cannot_reach(zenith, empty_scene, tmp_path):
+    """A crate shut in a closed box and a floor in the open: a PRT bake wires the sky into the
+    floor's material only and says which object the sky cannot reach."""
+    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import skylight as sky_model
+
+    _open_floor()
+    shell = box("Shell", (1.0, 1.0, 1.0), (0, 0, 3), material=diffuse_material("Shell"))
+    shell.zenith.include = False
+    shell.zenith.shadows_only = True
+    box("Crate", (0.3, 0.3, 0.3), (0, 0, 3), material=diffuse_material("Crate"))
+    spec = sky_model.SkySpec(kind="cie", cie_type=5, table_sizes="draft", prt=True)
+    job = BakeJob(bpy.context, "draft", str(tmp_path), sky=spec)
+    job.run_blocking()
+    assert job.result.stats["sky_unreached_objects"] == ["Crate"]
+    nodes = lambda name: bpy.data.materials[name].node_tree.nodes
+    assert nodes("Floor").get(skylight.GROUP_NODE) is not None
+    assert nodes("Crate").get(skylight.GROUP_NODE) is None
+    assert _object_texels(job, bpy.data.objects["Crate"]).max() == 0.0  # and it stays dark
+
+
+def test_the_command_line_reads_the_panel_and_sky_none_overrides_it(zenith, empty_scene, tmp_path):
+    import json
+
+    _open_floor()
+    sky = empty_scene.zenith.sky
+    sky.mode, sky.cie_type, sky.table_sizes = "CIE", 5, "draft"
+    blend = tmp_path / "level.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    with_sky = run_cli("bake", str(blend), "--preset", "draft", "--output", str(tmp_path / "a"),
+                       "--report", str(tmp_path / "a.json"), cwd=tmp_path)
+    assert with_sky.returncode == 0, with_sky.stderr
+    assert "sky" in json.loads((tmp_path / "a.json").read_text())["phase_seconds"]
+    without = run_cli("bake", str(blend), "--preset", "draft", "--output", str(tmp_path / "b"), "--sky", "none",
+                      "--report", str(tmp_path / "b.json"), cwd=tmp_path)
+    # No lights and no sky: nothing to bake, said in one line.
+    assert without.returncode != 0 and "nothing to bake" in without.stderr.strip().splitlines()[-1], without.stderr
