@@ -216,3 +216,43 @@ def test_the_command_line_reads_the_panel_and_sky_none_overrides_it(zenith, empt
                       "--report", str(tmp_path / "b.json"), cwd=tmp_path)
     # No lights and no sky: nothing to bake, said in one line.
     assert without.returncode != 0 and "nothing to bake" in without.stderr.strip().splitlines()[-1], without.stderr
+
+
+def test_the_time_of_day_moves_the_driven_sun_and_update_sky_relights_without_a_bake(zenith, empty_scene, tmp_path):
+    """A relightable bake with the sun driven: scrubbing the time moves the sun light to the
+    solar position of that time with the atmosphere's irradiance (from the fit's table), and
+    Update Sky puts a changed sky into the PRT group without touching the lightmaps."""
+    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import skylight as sky_model
+
+    _open_floor()
+    sky = empty_scene.zenith.sky
+    sky.mode, sky.cie_type, sky.table_sizes, sky.sun_light, sky.prt = "CIE", 12, "draft", True, True
+    sky.sun_from, sky.latitude, sky.longitude, sky.timezone = "PLACE", 48.85, 2.35, 2.0
+    empty_scene.zenith.time_of_day = 9.0
+    job = BakeJob(bpy.context, "draft", str(tmp_path))
+    job.run_blocking()
+    sun = bpy.data.objects["Zenith Sun"]
+    for hours in (7.5, 13.0, 18.25):
+        empty_scene.zenith.time_of_day = hours
+        spec = job.sky.at_time(hours)
+        np.testing.assert_allclose(-np.array(sun.matrix_world.to_3x3().col[2]), -spec.sun_direction, atol=1e-6)
+        exact = sky_model.sun_irradiance(spec, cache_dir=job.cache_dir)[0]
+        np.testing.assert_allclose(np.array(sun.data.color) * sun.data.energy, exact, rtol=2e-3)
+    lightmap = job.result.pages[0].copy()
+    before = skylight.group_coefficients().copy()
+    sky.cie_type = 1  # overcast
+    assert bpy.ops.zenith.update_sky() == {"FINISHED"}
+    spec = skylight.spec_from_scene(empty_scene)
+    np.testing.assert_allclose(skylight.group_coefficients(), sky_model.sky_fit_table(spec).for_spec(spec),
+                               rtol=1e-6, atol=1e-9)
+    assert np.abs(skylight.group_coefficients() - before).max() > 1e-3 * np.abs(before).max()
+    assert skylight.load_spec(empty_scene).cie_type == 1  # scrubbing keeps the new sky
+    from bl_ext.user_default.zenith.addon import writeback
+
+    np.testing.assert_allclose(writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3],
+                               lightmap, rtol=1e-3, atol=1e-4)  # half floats on disk
+    sky.bands = 5
+    with pytest.raises(RuntimeError, match="re-bake"):
+        bpy.ops.zenith.update_sky()
