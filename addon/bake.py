@@ -66,8 +66,9 @@ class BakeJob:
         self.stem = bpy.path.clean_name(self.scene.name) + "_lightmap"
         from . import skylight
 
-        self.sky = skylight.spec_from_scene(self.scene) if sky is SCENE_SKY else sky
+        self.sky = skylight.spec_from_scene(self.scene, self.preset_name) if sky is SCENE_SKY else sky
         self._sun = None  # (sun object, its state before the bake, created by this bake)
+        self.sky_stats = {}  # the report's "sky": the spec baked, the time-of-day fit's errors
         self.result = None
         self.layout = None
         self.warnings = []
@@ -171,6 +172,8 @@ class BakeJob:
         if self._sun is not None:
             self.scene.zenith.sky.sun_object = self._sun[0]
         materials = {slot.material for ob in self.targets for slot in ob.material_slots if slot.material}
+        if self.sky is not None:
+            self.sky_stats = {"spec": json.loads(self.sky.to_json())}
         if self.sky is None:
             for mat in materials:
                 skylight.unwire_prt(mat)
@@ -194,6 +197,9 @@ class BakeJob:
                 # Start the relightable sky at the baked time; scrubbing moves it from there.
                 self.scene.zenith.time_of_day = float(self.sky.time_hours)
             skylight.update_sky_time(self.scene, self.sky)
+            fit = skylight.sky_fit(self.scene, self.sky)
+            self.sky_stats["fit"] = {"fit_error": fit.fit_error, "holdout_error": fit.holdout_error,
+                                     "level_error": fit.level_error, "bands": fit.bands, "degree": fit.degree}
         else:
             for mat in materials:
                 skylight.unwire_prt(mat)
@@ -246,6 +252,7 @@ class BakeJob:
             "unwrapped_meshes": self.layout.unwrapped if self.layout else 0,
             "files": getattr(self, "files", []),
             "warnings": self.warnings,
+            **({"sky": self.sky_stats} if self.sky_stats else {}),
             **stats,
         }
 

@@ -74,7 +74,7 @@ def run_bake(args) -> dict:
         "sun_shadows": args.sun_shadows, "shadow_precision": args.shadow_precision,
         "shadow_map_size": args.shadow_map_size, "cascades": args.cascades,
     }
-    sky = skylight.spec_from_args(args, skylight.spec_from_scene(scene))
+    sky = skylight.spec_from_args(args, skylight.spec_from_scene(scene, args.preset))
     job = bake_job.BakeJob(bpy.context, args.preset, args.output, args.bounces, overrides, sky=sky)
     job._progress = _progress_printer(job)
     report = job.run_blocking()

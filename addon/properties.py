@@ -109,9 +109,10 @@ class ZenithSkySettings(bpy.types.PropertyGroup):
                                 "or a new 'Zenith Sun')")
     altitude: FloatProperty(name="Altitude", description="Viewer height above the ground", subtype="DISTANCE",
                             default=0.0, min=0.0, soft_max=1e5)
-    table_sizes: EnumProperty(name="Tables", default="preview",
-                              items=tuple((k, k.title(), f"Atmosphere table sizes '{k}'")
-                                          for k in atmosphere_model.TABLE_PRESETS))
+    table_sizes: EnumProperty(name="Tables", default="PRESET",
+                              items=(("PRESET", "From Preset", "The bake preset's atmosphere tables"),)
+                              + tuple((k, k.title(), f"Atmosphere table sizes '{k}'")
+                                      for k in atmosphere_model.TABLE_PRESETS))
     atmosphere: EnumProperty(name="Atmosphere", default="earth", update=_atmosphere_preset_changed,
                              description="Load a preset's parameters into the fields below",
                              items=tuple((k, k.title(), f"The '{k}' atmosphere") for k in atmosphere_model.PRESETS))

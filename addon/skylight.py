@@ -384,7 +384,8 @@ def sky_world_image(spec: sky_model.SkySpec, resolution: int = 1024, cache_dir: 
         return pixels * sky_model.zenith_radiance(spec, cache_dir).astype(np.float32)
     if spec.kind == "atmosphere":
         pixels = sky.sky_image("atmosphere", resolution, spec.sun_elevation_deg, spec.sun_azimuth_deg,
-                               atmosphere=spec.atmosphere, altitude=spec.altitude, table_sizes=spec.table_sizes,
+                               atmosphere=spec.atmosphere_parameters(), altitude=spec.altitude,
+                               table_sizes=spec.table_sizes,
                                cache_dir=cache_dir)
         return pixels * np.float32(spec.strength)
     height = int(resolution) // 2
@@ -423,13 +424,15 @@ def _atmosphere_overrides(props) -> dict:
     return out
 
 
-def spec_from_scene(scene):
+def spec_from_scene(scene, preset: str | None = None):
     """The SkySpec the scene's Sky panel describes, or None for sky 'None'. Sun from place
-    and time: the date, the place and the scene's Time of Day."""
+    and time: the date, the place and the scene's Time of Day. Tables 'From Preset': those of
+    the bake preset (default the scene's)."""
     p = scene.zenith.sky
     if p.mode == "NONE":
         return None
-    fields = dict(kind=p.mode.lower(), cie_type=p.cie_type, atmosphere=p.atmosphere, table_sizes=p.table_sizes,
+    tables = p.table_sizes if p.table_sizes != "PRESET" else (preset or scene.zenith.preset)
+    fields = dict(kind=p.mode.lower(), cie_type=p.cie_type, atmosphere=p.atmosphere, table_sizes=tables,
                   altitude=p.altitude, bands=p.bands, degree=p.degree, window=p.window.lower(),
                   strength=p.strength, prt=p.prt, interreflection=p.interreflection, sun_light=p.sun_light,
                   atmosphere_overrides=_atmosphere_overrides(p))
@@ -459,7 +462,9 @@ def spec_to_scene(scene, spec) -> None:
             setattr(p, prop, tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor)
     if "mu_s_min" in overrides:
         p.twilight_limit = math.asin(max(-1.0, min(1.0, overrides["mu_s_min"])))
-    p.table_sizes, p.altitude, p.bands, p.degree = spec.table_sizes, spec.altitude, spec.bands, spec.degree
+    if p.table_sizes != "PRESET" or spec.table_sizes != scene.zenith.preset:
+        p.table_sizes = spec.table_sizes  # 'From Preset' stays while it says the same
+    p.altitude, p.bands, p.degree = spec.altitude, spec.bands, spec.degree
     p.window, p.strength, p.prt = spec.window.upper(), spec.strength, spec.prt
     p.interreflection, p.sun_light = spec.interreflection, spec.sun_light
     if spec.latitude is not None and spec.date is not None:

@@ -205,13 +205,14 @@ def test_the_command_line_reads_the_panel_and_sky_none_overrides_it(zenith, empt
 
     _open_floor()
     sky = empty_scene.zenith.sky
-    sky.mode, sky.cie_type, sky.table_sizes = "CIE", 5, "draft"
+    sky.mode, sky.cie_type = "CIE", 5  # tables 'From Preset'
     blend = tmp_path / "level.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     with_sky = run_cli("bake", str(blend), "--preset", "draft", "--output", str(tmp_path / "a"),
                        "--report", str(tmp_path / "a.json"), cwd=tmp_path)
     assert with_sky.returncode == 0, with_sky.stderr
-    assert "sky" in json.loads((tmp_path / "a.json").read_text())["phase_seconds"]
+    report = json.loads((tmp_path / "a.json").read_text())
+    assert "sky" in report["phase_seconds"] and report["sky"]["spec"]["table_sizes"] == "draft"
     without = run_cli("bake", str(blend), "--preset", "draft", "--output", str(tmp_path / "b"), "--sky", "none",
                       "--report", str(tmp_path / "b.json"), cwd=tmp_path)
     # No lights and no sky: nothing to bake, said in one line.
@@ -232,7 +233,8 @@ def test_the_time_of_day_moves_the_driven_sun_and_update_sky_relights_without_a_
     sky.sun_from, sky.latitude, sky.longitude, sky.timezone = "PLACE", 48.85, 2.35, 2.0
     empty_scene.zenith.time_of_day = 9.0
     job = BakeJob(bpy.context, "draft", str(tmp_path))
-    job.run_blocking()
+    fit = job.run_blocking()["sky"]["fit"]
+    assert fit["bands"] == 3 and 0 < fit["holdout_error"] < 0.01, fit  # the time-of-day fit against projection
     sun = bpy.data.objects["Zenith Sun"]
     for hours in (7.5, 13.0, 18.25):
         empty_scene.zenith.time_of_day = hours
