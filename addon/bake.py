@@ -47,6 +47,12 @@ class BakeJob:
         self.view_layer = context.view_layer
         props = self.scene.zenith
         overrides = dict(overrides or {})
+        if props.custom_quality:
+            from .properties import QUALITY_KNOBS
+
+            for key in QUALITY_KNOBS:
+                if overrides.get(key) is None:
+                    overrides[key] = getattr(props, key)
         if props.sun_shadows != "PRESET" and overrides.get("sun_shadows") is None:
             overrides["sun_shadows"] = props.sun_shadows.lower()
         camera = self.scene.camera

@@ -42,6 +42,14 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
     b.add_argument("--shadow-map-size", type=int, metavar="N", help="shadow-map texels per side")
     b.add_argument("--cascades", type=int, metavar="N", help="shadow-map cascades around the active camera")
     b.add_argument("--texel-density", type=float, help="texels per metre (overrides the scene)")
+    q = b.add_argument_group("quality (override the preset)")
+    q.add_argument("--shadow-samples", type=int, metavar="N", help="rays per texel for soft and area lights")
+    q.add_argument("--emissive-samples", type=int, metavar="N", help="rays per texel towards emissive meshes")
+    q.add_argument("--sky-rays", type=int, metavar="N", help="hemisphere rays per texel for sky light")
+    q.add_argument("--photons", type=int, metavar="N", help="photons traced for indirect light")
+    q.add_argument("--cut-threshold", type=float, metavar="E", help="illumination cut's relative error")
+    q.add_argument("--clusters", type=int, metavar="N", help="final-gather clusters")
+    q.add_argument("--gather-rays", type=int, metavar="N", help="rays per final gather")
     skylight.sky_cli_options(b)
     b.add_argument("--page-size", type=int, help="largest page side in texels (overrides the scene)")
     sky_command.add_sky_parser(sub)
@@ -73,6 +81,8 @@ def run_bake(args) -> dict:
     overrides = {
         "sun_shadows": args.sun_shadows, "shadow_precision": args.shadow_precision,
         "shadow_map_size": args.shadow_map_size, "cascades": args.cascades,
+        **{key: getattr(args, key) for key in ("shadow_samples", "emissive_samples", "sky_rays", "photons",
+                                               "cut_threshold", "clusters", "gather_rays")},
     }
     sky = skylight.spec_from_args(args, skylight.spec_from_scene(scene, args.preset))
     job = bake_job.BakeJob(bpy.context, args.preset, args.output, args.bounces, overrides, sky=sky)

@@ -16,6 +16,28 @@ PRESETS = (
 )
 
 
+# The Advanced subpanel's knobs: (property, BakeSettings field) and where a preset keeps them.
+QUALITY_KNOBS = ("shadow_samples", "emissive_samples", "sky_rays", "photons", "cut_threshold", "clusters",
+                 "gather_rays")
+
+
+def preset_quality(name: str) -> dict:
+    """The quality knobs' values of bake preset `name` (direct, sky and indirect presets)."""
+    from ..kernels import indirect
+    from ..kernels.scene import BakeSettings
+
+    settings = BakeSettings.preset(name)
+    values = {k: getattr(settings, k) for k in ("shadow_samples", "emissive_samples", "sky_rays")}
+    values.update({k: indirect.PRESETS[name][k] for k in ("photons", "cut_threshold", "clusters", "gather_rays")})
+    return values
+
+
+def _custom_quality_changed(self, context):
+    if self.custom_quality:  # start from the preset's values
+        for key, value in preset_quality(self.preset).items():
+            setattr(self, key, value)
+
+
 def _show_baked_changed(self, context):
     from . import writeback
 
@@ -199,6 +221,24 @@ class ZenithSceneSettings(Properties):
                                "(animatable: scrubbing relights the sky light without a re-bake)",
                                default=12.0, min=0.0, max=24.0, update=_time_changed)
     last_report: StringProperty(name="Last Bake", default="")
+    custom_quality: BoolProperty(name="Custom Quality", description="Use the values below instead of the "
+                                 "preset's (they start as the preset's)", default=False,
+                                 update=_custom_quality_changed)
+    shadow_samples: IntProperty(name="Shadow Rays", description="Rays per texel for soft and area lights",
+                                default=16, min=1, soft_max=1024)
+    emissive_samples: IntProperty(name="Emissive Rays", description="Rays per texel towards emissive meshes",
+                                  default=16, min=1, soft_max=1024)
+    sky_rays: IntProperty(name="Sky Rays", description="Hemisphere rays per texel for sky light", default=64,
+                          min=1, soft_max=4096)
+    photons: IntProperty(name="Photons", description="Photons traced for indirect light", default=300_000,
+                         min=1, soft_max=10_000_000)
+    cut_threshold: FloatProperty(name="Cut Threshold", description="Relative error the illumination cut "
+                                 "accepts per node; 0 is the full photon estimate", default=0.2, min=0.0,
+                                 max=10.0)
+    clusters: IntProperty(name="Gather Clusters", description="Shading-point clusters of the final gather",
+                          default=1500, min=1, soft_max=100_000)
+    gather_rays: IntProperty(name="Gather Rays", description="Cosine-distributed rays per gather", default=128,
+                             min=1, soft_max=4096)
     sky: PointerProperty(type=ZenithSkySettings, name="Sky")
 
 

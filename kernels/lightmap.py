@@ -225,7 +225,8 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         albedo = np.concatenate([m.albedo[usable[id(m)]] for m in casters]).astype(np.float32)
         out = indirect.indirect_light(tracer, points, normals, geo, active_lights, emitters, albedo,
                                       dict(preset=settings.indirect, bounces=settings.bounces,
-                                           photons=settings.photons), rng,
+                                           photons=settings.photons, cut_threshold=settings.cut_threshold,
+                                           clusters=settings.clusters, gather_rays=settings.gather_rays), rng,
                                       progress=phases.report, cancelled=cancelled)
         if out is None:
             raise Cancelled()

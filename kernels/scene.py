@@ -119,6 +119,9 @@ class BakeSettings:
     bounces: int = 0  # diffuse bounces of indirect light; 0 is direct light only
     indirect: str = "preview"  # the indirect pass's quality preset (kernels.indirect.PRESETS)
     photons: int | None = None  # overrides the indirect preset's photon count
+    cut_threshold: float | None = None  # ... its illumination-cut error threshold
+    clusters: int | None = None  # ... its final-gather cluster count
+    gather_rays: int | None = None  # ... its rays per gather
     sun_shadows: str = "rays"  # or a shadow-map filter: pcf, vsm, esm, esm-log, evsm2, evsm4
     shadow_precision: str = "fp32"
     shadow_map_size: int = 2048
@@ -162,5 +165,13 @@ def validate_settings(settings: BakeSettings) -> None:
         raise BakeError(f"cascades {settings.cascades} is outside 1..8")
     if not (0 <= settings.bounces <= 64):
         raise BakeError(f"bounces {settings.bounces} is outside 0..64")
+    for name, low in (("shadow_samples", 1), ("emissive_samples", 1), ("sky_rays", 1), ("photons", 1),
+                      ("clusters", 1), ("gather_rays", 1)):
+        value = getattr(settings, name)
+        if value is not None and not (isinstance(value, (int, np.integer)) and low <= value <= 1 << 30):
+            raise BakeError(f"{name.replace('_', ' ')} {value!r} must be a whole number from {low}")
+    if settings.cut_threshold is not None and not (np.isfinite(settings.cut_threshold)
+                                                   and 0.0 <= settings.cut_threshold <= 10.0):
+        raise BakeError(f"cut threshold {settings.cut_threshold!r} must lie in 0..10 (relative error)")
     if settings.padding < 0 or settings.padding > 64:
         raise BakeError(f"padding {settings.padding} is outside 0..64 texels")

@@ -32,6 +32,28 @@ class ZENITH_PT_render(bpy.types.Panel):
             layout.label(text=props.last_report, icon="INFO")
 
 
+class ZENITH_PT_quality(bpy.types.Panel):
+    bl_label = "Advanced Quality"
+    bl_space_type = "PROPERTIES"
+    bl_region_type = "WINDOW"
+    bl_context = "render"
+    bl_parent_id = "ZENITH_PT_render"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw_header(self, context):
+        self.layout.prop(context.scene.zenith, "custom_quality", text="")
+
+    def draw(self, context):
+        from ..addon.properties import QUALITY_KNOBS
+
+        props = context.scene.zenith
+        layout = self.layout
+        layout.use_property_split = True
+        layout.enabled = props.custom_quality
+        for name in QUALITY_KNOBS:
+            layout.prop(props, name)
+
+
 class ZENITH_PT_sky(bpy.types.Panel):
     bl_label = "Sky"
     bl_space_type = "PROPERTIES"
@@ -140,5 +162,5 @@ class ZENITH_PT_light(bpy.types.Panel):
         self.layout.prop(context.light.zenith, "shadow_samples")
 
 
-classes = (ZENITH_PT_render, ZENITH_PT_sky, ZENITH_PT_sky_atmosphere, ZENITH_PT_object, ZENITH_PT_light)
+classes = (ZENITH_PT_render, ZENITH_PT_quality, ZENITH_PT_sky, ZENITH_PT_sky_atmosphere, ZENITH_PT_object, ZENITH_PT_light)
 register, unregister = bpy.utils.register_classes_factory(classes)
