@@ -1,0 +1,81 @@
+"""The UI's modal bake: its own modal() code, driven by timer events with the heavy stages on a
+worker thread, gives what the blocking bake gives, and Esc mid-bake leaves the scene as it was."""
+
+import threading
+import time
+import types
+
+import bpy
+import numpy as np
+
+from scenes import add_light, small_room
+from test_workflow import counts
+
+
+class _Recorder:
+    def __init__(self):
+        self.reports, self.status = [], []
+
+    def report(self, kinds, text):
+        self.reports.append((set(kinds), text))
+
+
+def _modal_operator(zenith, context, output, cancel_at=None):
+    """Run ZENITH_OT_bake.modal on a stand-in `self` until it returns, feeding timer events (and
+    one Esc when stage `cancel_at` is on the worker). Returns (status, recorder, job)."""
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.operators.bake import ZENITH_OT_bake
+
+    recorder = _Recorder()
+    op = types.SimpleNamespace(job=BakeJob(context, None, output), stage=0, thread=None, error=None,
+                               cancel_requested=False, timer=object(), report=recorder.report,
+                               _stages=ZENITH_OT_bake._stages, _on_worker=ZENITH_OT_bake._on_worker)
+    op._worker = lambda name: ZENITH_OT_bake._worker(op, name)
+    op._end = lambda ctx, status: ZENITH_OT_bake._end(op, ctx, status)
+    fake_context = types.SimpleNamespace(
+        window_manager=types.SimpleNamespace(event_timer_remove=lambda timer: None),
+        workspace=types.SimpleNamespace(status_text_set=recorder.status.append))
+    timer, esc = types.SimpleNamespace(type="TIMER"), types.SimpleNamespace(type="ESC")
+    workers = set()
+    for _ in range(100000):
+        event = timer
+        if cancel_at is not None and op.thread is not None and op._stages[op.stage] == cancel_at:
+            event = esc
+        status = ZENITH_OT_bake.modal(op, fake_context, event)
+        if op.thread is not None:
+            workers.add(op.thread.ident)
+        if event is esc:
+            assert status == {"PASS_THROUGH"} and op.cancel_requested
+            cancel_at = None
+            continue
+        if status != {"RUNNING_MODAL"}:
+            return status, recorder, op.job, workers
+        time.sleep(0.005)
+    raise AssertionError("the modal bake never finished")
+
+
+def test_the_modal_bake_runs_its_stages_on_a_worker_and_matches_the_blocking_bake(zenith, empty_scene, tmp_path):
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    small_room()
+    add_light("AREA_DISK")
+    status, recorder, job, workers = _modal_operator(zenith, bpy.context, str(tmp_path / "modal"))
+    assert status == {"FINISHED"}, recorder.reports
+    assert workers and threading.get_ident() not in workers  # unwrap and trace ran off the main thread
+    assert any(text and "%" in text for text in recorder.status if text)  # the status bar showed progress
+    assert recorder.status[-1] is None  # and was cleared
+    blocking = BakeJob(bpy.context, None, str(tmp_path / "blocking"))
+    blocking.run_blocking()
+    for a, b in zip(job.result.pages, blocking.result.pages):
+        np.testing.assert_array_equal(a, b)  # same seed, same light
+
+
+def test_esc_during_the_trace_cancels_and_leaves_the_scene_as_it_was(zenith, empty_scene, tmp_path):
+    small_room()
+    add_light("AREA_DISK")
+    before = counts()
+    status, recorder, job, _ = _modal_operator(zenith, bpy.context, str(tmp_path), cancel_at="trace")
+    assert status == {"CANCELLED"}
+    assert any("WARNING" in kinds for kinds, _ in recorder.reports), recorder.reports
+    assert counts() == before
+    assert not (tmp_path / "Scene_lightmap.1001.exr").exists()
