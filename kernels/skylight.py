@@ -40,6 +40,7 @@ import numpy as np
 from . import atmosphere, cie, prt, sh
 from .scene import BakeError
 from .solar import solar_position, sun_direction
+from .texels import orthonormal_basis
 
 SKY_KINDS = ("cie", "atmosphere", "uniform")
 WINDOWS = ("none", "hann", "lanczos")
@@ -638,3 +639,75 @@ def static_sky_light(tracer, points, normals, geometric_normals, spec: SkySpec, 
     transfer = prt.transfer_vectors(tracer, points, normals, geometric_normals, bands, rays, rng, interreflection)
     light = prt.sky_irradiance(transfer, sky_sh(spec, bands, cache_dir))
     return light, transfer
+
+
+# ---------------------------------------------------------------------------------------------
+# Photons from the sky (its second and later bounces)
+
+
+class SkyPhotonSource:
+    """The sky as a photon source for kernels/photons.py (Jensen 2001, sec. 5.1.4, lights far
+    away: photons leave a disc that covers the scene's bounding sphere, perpendicular to their
+    direction).
+
+    Directions: the sky's radiance on `resolution` x 2 `resolution` cells of equal solid angle
+    (rows uniform in z, columns in azimuth; dw = 4 pi / cells), a cell drawn with probability
+    p_i proportional to its radiance summed over channels, the direction uniform inside it.
+    A photon from sky direction w travels along -w from a point uniform on the disc of radius R
+    (the bounding sphere's) centred 2 R out along w; it carries
+        flux_c = L_c(w_i) dw pi R^2 / (p_i n),
+    so the flux crossing any plane inside the sphere is the sky's irradiance on it. The sun disc
+    is not part of the sky (it is the scene's sun light). The whole sphere of directions counts,
+    as for PRT transfer: what lies below the horizon is blocked by the level's own ground.
+    """
+
+    kind = "SKY"
+    name = "sky"
+    casts_shadows = True
+
+    def __init__(self, spec: SkySpec, resolution: int = 64, cache_dir: str | None = None):
+        from .photons import bounding_sphere  # photons imports nothing of the sky
+
+        self._bounding_sphere = bounding_sphere
+        rows, cols = int(resolution), 2 * int(resolution)
+        self.z_edges = np.linspace(-1.0, 1.0, rows + 1)
+        self.phi_edges = np.linspace(0.0, 2.0 * np.pi, cols + 1)
+        z = 0.5 * (self.z_edges[1:] + self.z_edges[:-1])
+        phi = 0.5 * (self.phi_edges[1:] + self.phi_edges[:-1])
+        zz, pp = np.meshgrid(z, phi, indexing="ij")
+        s = np.sqrt(np.maximum(1.0 - zz * zz, 0.0))
+        dirs = np.stack([s * np.cos(pp), s * np.sin(pp), zz], axis=-1).reshape(-1, 3)
+        self.radiance = np.clip(np.nan_to_num(sky_radiance(spec, dirs, cache_dir)), 0.0, None)
+        self.cols = cols
+        self.solid_angle = 4.0 * np.pi / (rows * cols)
+        weight = self.radiance.sum(axis=1)
+        self.probability = weight / weight.sum() if weight.sum() > 0 else weight
+        # sum over cells of L dw: what a disc of unit area facing each direction gathers.
+        self.power = (self.radiance * self.solid_angle).sum(axis=0)
+
+    def photon_flux(self, scene_bounds) -> np.ndarray:
+        """(3,) W the sky sends through the scene's bounding disc: pi R^2 sum L dw."""
+        _, radius = self._bounding_sphere(scene_bounds)
+        return self.power * np.pi * radius * radius
+
+    def sample_photons(self, n: int, rng, scene_bounds):
+        """n photons: origins (n, 3), unit directions (n, 3), flux (n, 3) W each."""
+        centre, radius = self._bounding_sphere(scene_bounds)
+        if n <= 0 or not self.probability.sum() > 0:
+            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3))
+        cell = rng.choice(len(self.probability), size=n, p=self.probability)
+        row, col = np.divmod(cell, self.cols)
+        u = rng.random((n, 4))
+        z = self.z_edges[row] + u[:, 0] * (self.z_edges[row + 1] - self.z_edges[row])
+        phi = self.phi_edges[col] + u[:, 1] * (self.phi_edges[col + 1] - self.phi_edges[col])
+        s = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+        towards_sky = np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
+        a, b = orthonormal_basis(towards_sky)
+        r = radius * np.sqrt(u[:, 2])
+        t = 2.0 * np.pi * u[:, 3]
+        origins = (centre + 2.0 * radius * towards_sky + a * (r * np.cos(t))[:, None]
+                   + b * (r * np.sin(t))[:, None])
+        flux = (self.radiance[cell] * self.solid_angle * np.pi * radius * radius
+                / (self.probability[cell][:, None] * n))
+        return origins, -towards_sky, flux
+

@@ -449,3 +449,33 @@ def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenit
     assert not any(n.name.startswith("Zenith ") for n in nodes)
     sky_addon.clear_prt(scene)
     assert bpy.data.node_groups.get(sky_addon.GROUP_NAME) is None and sky_addon.SKY_KEY not in scene
+
+
+@pytest.mark.parametrize("kind", ["uniform", "cie"])
+def test_sky_photons_carry_the_skys_irradiance_through_any_plane_in_the_scene(kind):
+    """Photons of the sky cross the plane z = c of the scene's box with a flux per area equal to
+    the sky's irradiance on it: pi L for a uniform sky, from above and from below; the CIE sky's
+    horizontal irradiance (the atmosphere's ground irradiance) from above."""
+    from kernels import skylight as sky_model
+
+    spec = sky_model.SkySpec(kind=kind, strength=2.0, sun_elevation_deg=35.0, table_sizes="draft", cie_type=12)
+    source = sky_model.SkyPhotonSource(spec, resolution=48)
+    bounds = (np.array([-3.0, -1.0, -2.0]), np.array([5.0, 1.0, 2.0]))
+    rng = np.random.default_rng(3)
+    n = 800_000
+    o, d, f = source.sample_photons(n, rng, bounds)
+    np.testing.assert_allclose(f.sum(axis=0), source.photon_flux(bounds), rtol=1e-9)  # power is exact
+    plane_z, half = 0.5, 2.0  # a 4 m square inside the scene's bounding sphere (radius 4.6 m)
+    t = (plane_z - o[:, 2]) / d[:, 2]
+    x, y = o[:, 0] + t * d[:, 0] - 1.0, o[:, 1] + t * d[:, 1]
+    inside = (np.abs(x) < half) & (np.abs(y) < half) & (t > 0)
+    area = (2 * half) ** 2
+    down = (f[inside & (d[:, 2] < 0)].sum(axis=0)) / area
+    up = (f[inside & (d[:, 2] > 0)].sum(axis=0)) / area
+    if kind == "uniform":
+        np.testing.assert_allclose(down, np.pi * 2.0, rtol=0.02)
+        np.testing.assert_allclose(up, np.pi * 2.0, rtol=0.02)
+    else:
+        expected = sky_model.horizontal_irradiance(spec, 35.0)[0] * 2.0
+        np.testing.assert_allclose(down, expected, rtol=0.03)
+        assert up.max() == 0.0  # the CIE sky is black below the horizon
