@@ -139,52 +139,33 @@ def node_group(image, projection: np.ndarray, normal_offset: float):
 
 def wire_preview(mat, group, sun) -> None:
     """Material shows albedo x sun E/pi x EVSM visibility (named "Zenith Preview ...")."""
+    prefix = writeback.NODE_PREFIX + "Preview "
     tree = mat.node_tree
     nodes = tree.nodes
-    mix = nodes.get(writeback.NODE_PREFIX + "Preview Mix")
     output = writeback._surface_link(tree)
     if output is None:
         return
-    if mix is None:
-        surface = output.inputs["Surface"]
-        original = surface.links[0].from_socket if surface.links else None
-        mix = nodes.new("ShaderNodeMixShader")
-        mix.name = mix.label = writeback.NODE_PREFIX + "Preview Mix"
-        mix["zenith_from_node"] = original.node.name if original else ""
-        mix["zenith_from_socket"] = original.identifier if original else ""
-        mix["zenith_output"] = output.name
-        mix.inputs["Fac"].default_value = 1.0
+
+    def build(nodes, links):
         shadow = nodes.new("ShaderNodeGroup")
-        shadow.name = writeback.NODE_PREFIX + "Preview Shadow"
+        shadow.name = prefix + "Shadow"
         shadow.node_tree = group  # its output socket exists once the group is set
         geometry = nodes.new("ShaderNodeNewGeometry")
-        geometry.name = writeback.NODE_PREFIX + "Preview Geometry"
+        geometry.name = prefix + "Geometry"
         facing = nodes.new("ShaderNodeVectorMath")
-        facing.name = writeback.NODE_PREFIX + "Preview Facing"
+        facing.name = prefix + "Facing"
         facing.operation = "DOT_PRODUCT"
         clamp = nodes.new("ShaderNodeMath")
-        clamp.name = writeback.NODE_PREFIX + "Preview Cosine"
+        clamp.name = prefix + "Cosine"
         clamp.operation = "MAXIMUM"
         clamp.inputs[1].default_value = 0.0
         light = nodes.new("ShaderNodeMath")
-        light.name = writeback.NODE_PREFIX + "Preview Light"
+        light.name = prefix + "Light"
         light.operation = "MULTIPLY"
-        tint = nodes.new("ShaderNodeMix")
-        tint.name = writeback.NODE_PREFIX + "Preview Tint"
-        tint.data_type = "RGBA"
-        tint.blend_type = "MULTIPLY"
-        tint.inputs["Factor"].default_value = 1.0
-        colour = nodes.new("ShaderNodeMix")
-        colour.name = writeback.NODE_PREFIX + "Preview Colour"
-        colour.data_type = "RGBA"
-        colour.blend_type = "MULTIPLY"
-        colour.inputs["Factor"].default_value = 1.0
+        tint = writeback.colour_multiply(nodes, "Preview Tint")
+        colour = writeback.colour_multiply(nodes, "Preview Colour")
         emission = nodes.new("ShaderNodeEmission")
-        emission.name = writeback.NODE_PREFIX + "Preview Emission"
-        x, y = output.location
-        for k, node in enumerate((geometry, facing, clamp, shadow, light, tint, colour, emission, mix)):
-            node.location = (x - 1600 + 200 * k, y - 700)
-        links = tree.links
+        emission.name = prefix + "Emission"
         links.new(geometry.outputs["Normal"], facing.inputs[0])
         links.new(facing.outputs["Value"], clamp.inputs[0])
         links.new(clamp.outputs[0], light.inputs[0])
@@ -192,11 +173,9 @@ def wire_preview(mat, group, sun) -> None:
         links.new(light.outputs[0], tint.inputs[6])
         links.new(tint.outputs[2], colour.inputs[7])
         links.new(colour.outputs[2], emission.inputs["Color"])
-        if original is not None:
-            links.new(original, mix.inputs[1])
-        links.new(emission.outputs["Emission"], mix.inputs[2])
-        links.new(mix.outputs["Shader"], output.inputs["Surface"])
-        writeback._wire_albedo(tree, colour, original)
+        return emission.outputs["Emission"], colour, (geometry, facing, clamp, shadow, light, tint, colour, emission)
+
+    writeback.insert_zenith_mix(tree, "Preview Mix", build, output, row=-700.0)
     nodes[writeback.NODE_PREFIX + "Preview Shadow"].node_tree = group
     to_sun = np.array(sun.matrix_world.col[2].xyz, np.float64)
     nodes[writeback.NODE_PREFIX + "Preview Facing"].inputs[1].default_value = to_sun.tolist()

@@ -206,49 +206,72 @@ def ensure_material_slot(ob) -> None:
         ob[ADDED_SLOT_KEY] = True
 
 
+def insert_zenith_mix(tree, name: str, build, output=None, row: float = -400.0):
+    """The Mix Shader NODE_PREFIX + name in front of the material output, made once.
+
+    Made: Output <- Mix(original shader, shader), the original link remembered on the mix
+    (`original_shader` and `unwire_material` undo every such mix alike). build(nodes, links)
+    makes the Zenith nodes and returns (shader socket, albedo colour-mix node, nodes in
+    left-to-right order); the colour mix's A input gets the original's albedo. Returns the mix.
+    """
+    nodes, links = tree.nodes, tree.links
+    mix = nodes.get(NODE_PREFIX + name)
+    if mix is not None:
+        return mix
+    output = output or _surface_link(tree) or nodes.new("ShaderNodeOutputMaterial")
+    surface = output.inputs["Surface"]
+    original = surface.links[0].from_socket if surface.links else None
+    mix = nodes.new("ShaderNodeMixShader")
+    mix.name = mix.label = NODE_PREFIX + name
+    mix["zenith_from_node"] = original.node.name if original else ""
+    mix["zenith_from_socket"] = original.identifier if original else ""
+    mix["zenith_output"] = output.name
+    mix.inputs["Fac"].default_value = 1.0
+    shader, albedo_mix, chain = build(nodes, links)
+    x, y = output.location
+    for k, node in enumerate((*chain, mix)):
+        node.location = (x - 200 * (len(chain) + 1) + 200 * k, y + row)
+    if original is not None:
+        links.new(original, mix.inputs[1])
+    links.new(shader, mix.inputs[2])
+    links.new(mix.outputs["Shader"], surface)
+    _wire_albedo(tree, albedo_mix, original)
+    return mix
+
+
+def colour_multiply(nodes, name: str):
+    """A Mix node (RGBA, Multiply, factor 1) named NODE_PREFIX + name: A x B on inputs 6 and 7."""
+    node = nodes.new("ShaderNodeMix")
+    node.name = node.label = NODE_PREFIX + name
+    node.data_type = "RGBA"
+    node.blend_type = "MULTIPLY"
+    node.inputs["Factor"].default_value = 1.0
+    return node
+
+
 def wire_material(mat, image, uv_name: str, show_baked: bool) -> None:
     """Add (or update) the Zenith nodes: Output <- Mix(original, Emission(albedo x lightmap))."""
-    tree = mat.node_tree
-    nodes, links = tree.nodes, tree.links
-    output = _surface_link(tree)
-    if output is None:
-        output = nodes.new("ShaderNodeOutputMaterial")
-    mix = nodes.get(NODE_PREFIX + "Mix")
-    if mix is None:
-        surface = output.inputs["Surface"]
-        original = surface.links[0].from_socket if surface.links else None
-        mix = nodes.new("ShaderNodeMixShader")
-        mix.name = mix.label = NODE_PREFIX + "Mix"
-        mix["zenith_from_node"] = original.node.name if original else ""
-        mix["zenith_from_socket"] = original.identifier if original else ""
-        mix["zenith_output"] = output.name
+
+    def build(nodes, links):
         uvnode = nodes.new("ShaderNodeUVMap")
         uvnode.name = uvnode.label = NODE_PREFIX + "UV"
         tex = nodes.new("ShaderNodeTexImage")
         tex.name = NODE_PREFIX + "Lightmap"
         tex.label = IMAGE_NAME
         tex.interpolation = "Linear"
-        multiply = nodes.new("ShaderNodeMix")
-        multiply.name = multiply.label = NODE_PREFIX + "Albedo x Light"
-        multiply.data_type = "RGBA"
-        multiply.blend_type = "MULTIPLY"
-        multiply.inputs["Factor"].default_value = 1.0
+        multiply = colour_multiply(nodes, "Albedo x Light")
         emission = nodes.new("ShaderNodeEmission")
         emission.name = emission.label = NODE_PREFIX + "Emission"
         emission.inputs["Strength"].default_value = 1.0
-        x, y = output.location
-        for k, node in enumerate((uvnode, tex, multiply, emission, mix)):
-            node.location = (x - 1000 + 200 * k, y - 400)
         links.new(uvnode.outputs["UV"], tex.inputs["Vector"])
         links.new(tex.outputs["Color"], multiply.inputs[7])
         links.new(multiply.outputs[2], emission.inputs["Color"])
-        if original is not None:
-            links.new(original, mix.inputs[1])
-        links.new(emission.outputs["Emission"], mix.inputs[2])
-        links.new(mix.outputs["Shader"], output.inputs["Surface"])
-        _wire_albedo(tree, multiply, original)
-    nodes[NODE_PREFIX + "UV"].uv_map = uv_name
-    nodes[NODE_PREFIX + "Lightmap"].image = image
+        return emission.outputs["Emission"], multiply, (uvnode, tex, multiply, emission)
+
+    tree = mat.node_tree
+    mix = insert_zenith_mix(tree, "Mix", build)
+    tree.nodes[NODE_PREFIX + "UV"].uv_map = uv_name
+    tree.nodes[NODE_PREFIX + "Lightmap"].image = image
     mix.inputs["Fac"].default_value = 1.0 if show_baked else 0.0
 
 

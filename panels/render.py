@@ -4,10 +4,15 @@ Object and Light panels."""
 import bpy
 
 
-class ZENITH_PT_render(bpy.types.Panel):
-    bl_label = "Zenith Lightmaps"
+class _Properties:
+    """Where every Zenith panel lives: the Properties editor (bl_context set per panel)."""
+
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
+
+
+class ZENITH_PT_render(_Properties, bpy.types.Panel):
+    bl_label = "Zenith Lightmaps"
     bl_context = "render"
 
     def draw(self, context):
@@ -32,10 +37,8 @@ class ZENITH_PT_render(bpy.types.Panel):
             layout.label(text=props.last_report, icon="INFO")
 
 
-class ZENITH_PT_quality(bpy.types.Panel):
+class ZENITH_PT_quality(_Properties, bpy.types.Panel):
     bl_label = "Advanced Quality"
-    bl_space_type = "PROPERTIES"
-    bl_region_type = "WINDOW"
     bl_context = "render"
     bl_parent_id = "ZENITH_PT_render"
     bl_options = {"DEFAULT_CLOSED"}
@@ -54,10 +57,8 @@ class ZENITH_PT_quality(bpy.types.Panel):
             layout.prop(props, name)
 
 
-class ZENITH_PT_sky(bpy.types.Panel):
+class ZENITH_PT_sky(_Properties, bpy.types.Panel):
     bl_label = "Sky"
-    bl_space_type = "PROPERTIES"
-    bl_region_type = "WINDOW"
     bl_context = "render"
     bl_parent_id = "ZENITH_PT_render"
 
@@ -100,10 +101,8 @@ class ZENITH_PT_sky(bpy.types.Panel):
         layout.operator("zenith.update_sky", icon="WORLD")
 
 
-class ZENITH_PT_sky_atmosphere(bpy.types.Panel):
+class ZENITH_PT_sky_atmosphere(_Properties, bpy.types.Panel):
     bl_label = "Atmosphere"
-    bl_space_type = "PROPERTIES"
-    bl_region_type = "WINDOW"
     bl_context = "render"
     bl_parent_id = "ZENITH_PT_sky"
     bl_options = {"DEFAULT_CLOSED"}
@@ -128,10 +127,8 @@ class ZENITH_PT_sky_atmosphere(bpy.types.Panel):
                 col.prop(sky, name)
 
 
-class ZENITH_PT_object(bpy.types.Panel):
+class ZENITH_PT_object(_Properties, bpy.types.Panel):
     bl_label = "Zenith Lightmap"
-    bl_space_type = "PROPERTIES"
-    bl_region_type = "WINDOW"
     bl_context = "object"
 
     @classmethod
@@ -147,10 +144,8 @@ class ZENITH_PT_object(bpy.types.Panel):
         layout.prop(props, "resolution_scale")
 
 
-class ZENITH_PT_light(bpy.types.Panel):
+class ZENITH_PT_light(_Properties, bpy.types.Panel):
     bl_label = "Zenith"
-    bl_space_type = "PROPERTIES"
-    bl_region_type = "WINDOW"
     bl_context = "data"
 
     @classmethod

@@ -16,7 +16,9 @@ def test_zip_carries_embree_and_xatlas_wheels(zenith_zip):
 def test_installed_extension_registers_operators_and_settings(zenith, empty_scene):
     assert "bl_ext.user_default.zenith" in zenith.__name__
     assert os.environ["BLENDER_USER_RESOURCES"] in zenith.__file__
-    for op in ("bake", "unwrap", "clear"):
+    for op in ("bake", "unwrap", "clear", "shadow_preview", "update_sky"):
         assert hasattr(bpy.ops.zenith, op)
     assert empty_scene.zenith.uv_name == "Lightmap"
-    assert hasattr(bpy.types, "ZENITH_PT_render")
+    for panel in ("render", "quality", "sky", "sky_atmosphere", "object", "light"):
+        cls = getattr(bpy.types, f"ZENITH_PT_{panel}")
+        assert cls.bl_space_type == "PROPERTIES" and cls.is_registered
