@@ -52,10 +52,17 @@ def cornell_box():
 
     def block(name, top, height, mat):
         obs = [quad(name + " top", top, mat)]
+        cx, cz = sum(p[0] for p in top) / 4, sum(p[2] for p in top) / 4
         for i in range(4):
             a, b = top[i], top[(i + 1) % 4]
-            obs.append(quad(f"{name} side {i}", [(a[0], height, a[2]), (b[0], height, b[2]),
-                                                  (b[0], 0, b[2]), (a[0], 0, a[2])], mat))
+            side = [(a[0], height, a[2]), (b[0], height, b[2]), (b[0], 0, b[2]), (a[0], 0, a[2])]
+            ob = quad(f"{name} side {i}", side, mat)
+            # Sides face out of the block (Cycles bakes a face's front only); the published
+            # corner order winds some of them inwards.
+            n, c = ob.data.polygons[0].normal, ob.data.polygons[0].center
+            if n.x * (c.x - cx * s) + n.y * (c.y + cz * s) < 0:
+                ob.data.flip_normals()
+            obs.append(ob)
         return obs
 
     objects = [

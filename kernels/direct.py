@@ -166,13 +166,18 @@ class EmitterSet:
 
 
 def direct_light(tracer, points, normals, geometric_normals, lights, emitters, settings, rng,
-                 progress=None, cancelled=None, sun_visibility=None) -> np.ndarray:
+                 progress=None, cancelled=None, sun_visibility=None, footprint=None) -> np.ndarray:
     """E / pi at each texel from every light and emissive triangle: (N, 3) float32.
 
     points: (N, 3) world, metres.  normals: (N, 3) unit shading normals.
     geometric_normals: (N, 3) unit, turned to the shading normal's side (ray offsets).
     sun_visibility: {id(light): (N,) visibility} for suns shadowed by a shadow
     map instead of rays (one unshadowed sample, times that visibility).
+    footprint: a texels.Footprint of the N texels, or None.  With it every shadow
+    sample of a soft light or emitter starts at its own stratified point of the
+    texel's footprint (the same rays per texel), so a texel holds the mean over its
+    footprint as Cycles' bake does; a hard light's one ray, and every ray without a
+    footprint, starts at ``points``.
 
     Texels are cut into chunks that run on every core at once (numpy and
     embreex both release the GIL); inside a chunk all samples of one light go
@@ -182,6 +187,7 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
     n = len(points)
     result = np.zeros((n, 3), np.float32)
     sun_visibility = sun_visibility or {}
+    spread = footprint is not None
     jobs = [(light, 1 if id(light) in sun_visibility else light_sample_count(light, settings)) for light in lights]
     if emitters is not None and len(emitters):
         jobs.append((emitters, max(1, settings.emissive_samples)))
@@ -211,15 +217,28 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
         origin32 = origin.astype(np.float32)
         nrm32 = nrm.astype(np.float32)
         total = np.zeros((m, 3), np.float64)
+        slack = None
+        if spread:
+            step = footprint.step[sl].astype(np.float64)
+            slack = 0.5 * (np.linalg.norm(step[:, 0], axis=1) + np.linalg.norm(step[:, 1], axis=1))
+            slack += np.linalg.norm(footprint.shift[sl], axis=1)
         for light, samples in jobs:
             rotation = local_rng.random((m, 2), np.float32)
             # (S, m, 2): the R2 sequence, Cranley-Patterson rotated per texel.
             steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
             u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
+            at, weight = origin32, None
+            if spread and samples > 1:
+                # Positions from a second rotated R2 set, paired with the light samples by a
+                # random permutation per texel (independent, each set still stratified).
+                order = np.argsort(local_rng.random((samples, m), np.float32), axis=0)
+                v = np.mod(local_rng.random((m, 2), np.float32)[None] + steps[:, None, :], np.float32(1.0))
+                v = np.take_along_axis(v, order[..., None], axis=0)
+                at, weight = footprint.sample(sl, origin32, v)
             if light is emitters:
                 pick = np.mod(local_rng.random(m, np.float32)[None]
                               + ((np.arange(samples, dtype=np.float32) + 0.5) / samples)[:, None], 1.0)
-                total += _emitter_batch(tracer, origin32, nrm32, emitters, u, pick)
+                total += _emitter_batch(tracer, at, nrm32, emitters, u, pick, weight)
                 continue
             if id(light) in sun_visibility:
                 to_sun = -np.asarray(light.direction, np.float64)
@@ -227,11 +246,12 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
                 total += cos_r[:, None] * np.asarray(light.power, np.float64)[None]
                 continue
             # Only texels the light can reach are sampled: the rest would be all inactive rays.
-            reach = np.nonzero(may_reach(light, origin, nrm))[0]
+            reach = np.nonzero(may_reach(light, origin, nrm, slack))[0]
             if len(reach) == m:
-                total += _light_batch(tracer, origin32, nrm32, light, u)
+                total += _light_batch(tracer, at, nrm32, light, u, weight)
             elif len(reach):
-                total[reach] += _light_batch(tracer, origin32[reach], nrm32[reach], light, u[:, reach])
+                total[reach] += _light_batch(tracer, at[..., reach, :], nrm32[reach], light, u[:, reach],
+                                             None if weight is None else weight[:, reach])
         result[sl] = (total * INV_PI).astype(np.float32)
         with lock:
             done[0] += m * sum(s for _, s in jobs)
@@ -244,33 +264,35 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
     return result
 
 
-def may_reach(light: LightSnapshot, origin: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+def may_reach(light: LightSnapshot, origin: np.ndarray, nrm: np.ndarray, slack=None) -> np.ndarray:
     """(m,) bool, conservative: False only where no sample of the light can light the texel.
 
     A light wholly below a texel's horizon, a texel behind an area light's
     plane (one-sided), or outside a spot's cone widened by the sphere's
-    angular radius gets nothing.
+    angular radius gets nothing.  slack: (m,) metres the texel's samples may lie
+    from ``origin`` (its footprint), or None.
     """
     if light.kind == "SUN":
         to_sun = -np.asarray(light.direction, np.float64)
         return nrm @ to_sun > -np.sin(0.5 * light.sun_angle) - 1e-6
+    slack = 0.0 if slack is None else slack
     centre = np.asarray(light.position, np.float64)
     to_light = centre[None] - origin
     if light.kind == "AREA":
         bound = 0.5 * np.hypot(light.size_u, light.size_v)
-        in_front = (origin - centre[None]) @ np.asarray(light.direction, np.float64) > 0
-        return in_front & (np.einsum("mk,mk->m", nrm, to_light) > -bound)
-    reach = np.einsum("mk,mk->m", nrm, to_light) > -light.radius - 1e-9
+        in_front = (origin - centre[None]) @ np.asarray(light.direction, np.float64) > -slack
+        return in_front & (np.einsum("mk,mk->m", nrm, to_light) > -bound - slack)
+    reach = np.einsum("mk,mk->m", nrm, to_light) > -light.radius - slack - 1e-9
     if light.kind == "SPOT" and light.spot_size < np.pi:
         dist = np.maximum(np.linalg.norm(to_light, axis=1), 1e-30)
-        widen = np.arcsin(np.clip(light.radius / dist, 0, 1))
+        widen = np.arcsin(np.clip((light.radius + slack) / dist, 0, 1))
         cos_a = (-to_light @ np.asarray(light.direction, np.float64)) / dist
-        reach &= (dist <= light.radius) | (cos_a >= np.cos(np.minimum(0.5 * light.spot_size + widen, np.pi)))
+        reach &= (dist <= light.radius + slack) | (cos_a >= np.cos(np.minimum(0.5 * light.spot_size + widen, np.pi)))
     return reach
 
 
 def _visible(tracer, origin, d, distance, active, casts=True):
-    """(S, m) bool: active rays from origin (m, 3) along d (S, m, 3) that reach ``distance``.
+    """(S, m) bool: active rays from origin (m, 3) or (S, m, 3) along d (S, m, 3) that reach ``distance``.
 
     Inactive rays get tfar 0, which embree skips.
     """
@@ -283,13 +305,16 @@ def _visible(tracer, origin, d, distance, active, casts=True):
     return active & ~blocked
 
 
-def _light_batch(tracer, origin, nrm, light: LightSnapshot, u) -> np.ndarray:
+def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, weight=None) -> np.ndarray:
     """Mean irradiance over S samples per texel, (m, 3) W/m^2.
 
-    origin, nrm: (m, 3) float32.  u: (S, m, 2) float32.
+    origin: (m, 3) float32, or (S, m, 3) one per sample.  nrm: (m, 3) float32.
+    u: (S, m, 2) float32.  weight: (S, m) per-sample weights (0: no ray), or None.
     """
     power = np.asarray(light.power, np.float64)
     f32 = np.float32
+    w = np.float32(1) if weight is None else weight
+    on = True if weight is None else weight > 0
     if light.kind == "SUN":
         to_sun = -np.asarray(light.direction, np.float32)
         if light.sun_angle > 0:
@@ -301,14 +326,15 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u) -> np.ndarray:
         else:
             d = np.broadcast_to(to_sun, u.shape[:-1] + (3,))
         cos_r = np.einsum("smk,mk->sm", d, nrm)
-        lit = _visible(tracer, origin, d, f32(3e38), cos_r > 0, light.casts_shadows)
-        return np.where(lit, cos_r, 0).mean(axis=0)[:, None].astype(np.float64) * power[None]
+        lit = _visible(tracer, origin, d, f32(3e38), (cos_r > 0) & on, light.casts_shadows)
+        return (np.where(lit, cos_r, 0) * w).mean(axis=0)[:, None].astype(np.float64) * power[None]
 
+    o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
     if light.kind in ("POINT", "SPOT"):
         centre = np.asarray(light.position, np.float32)
-        to_light = centre[None] - origin
-        dist = np.sqrt(np.einsum("mk,mk->m", to_light, to_light))
-        axis = to_light / np.maximum(dist, f32(1e-30))[:, None]
+        to_light = centre - o
+        dist = np.sqrt(np.einsum("...k,...k->...", to_light, to_light))
+        axis = to_light / np.maximum(dist, f32(1e-30))[..., None]
         r = f32(light.radius)
         if r > 0:
             from .texels import orthonormal_basis
@@ -316,19 +342,19 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u) -> np.ndarray:
             dist_c = np.maximum(dist, r * f32(1.0001))
             sin_max = r / dist_c
             cos_max = np.sqrt(np.clip(1 - sin_max * sin_max, 0, None))
-            t, b = orthonormal_basis(axis.astype(np.float64))
-            d = sample_cone(axis[None], cos_max[None], u, basis=(t.astype(f32)[None], b.astype(f32)[None]))
-            along = np.einsum("smk,mk->sm", d, axis) * dist_c
+            t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
+            d = sample_cone(axis, cos_max, u, basis=(t.astype(f32).reshape(axis.shape), b.astype(f32).reshape(axis.shape)))
+            along = np.einsum("...k,...k->...", d, axis) * dist_c
             t_hit = along - np.sqrt(np.clip(along * along - dist_c * dist_c + r * r, 0, None))
             radiance = power / (4 * np.pi**2 * float(r) ** 2)
-            weight = (2 * np.pi * (1 - cos_max.astype(np.float64)))[None, :]  # solid angle, (1, m)
+            solid = 2 * np.pi * (1 - cos_max.astype(np.float64))  # solid angle, (1 or S, m)
         else:
             d = np.broadcast_to(axis, u.shape[:-1] + (3,))
             t_hit = np.broadcast_to(dist, u.shape[:-1])
             radiance = power / (4 * np.pi)
-            weight = (1.0 / np.maximum(dist.astype(np.float64) ** 2, 1e-300))[None, :]
+            solid = 1.0 / np.maximum(dist.astype(np.float64) ** 2, 1e-300)
         cos_r = np.einsum("smk,mk->sm", d, nrm)
-        factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * weight
+        factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * solid * w
         if light.kind == "SPOT":
             factor = factor * spot_attenuation(light, -d.reshape(-1, 3)).reshape(factor.shape)
         lit = _visible(tracer, origin, d, t_hit * f32(1 - 1e-5), factor > 0, light.casts_shadows)
@@ -336,21 +362,24 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u) -> np.ndarray:
 
     # Area light: one-sided, emitting along its direction.
     x = sample_area_light(light, u)
-    to_light = x - origin[None]
+    to_light = x - o
     dist2 = np.einsum("smk,smk->sm", to_light, to_light)
     dist = np.sqrt(dist2)
     d = to_light / np.maximum(dist, f32(1e-30))[..., None]
     cos_r = np.einsum("smk,mk->sm", d, nrm)
     cos_l = -(d @ np.asarray(light.direction, np.float32))
-    active = (cos_r > 0) & (cos_l > 0)
+    active = (cos_r > 0) & (cos_l > 0) & on
     lit = _visible(tracer, origin, d, dist * f32(1 - 1e-5), active, light.casts_shadows)
-    geometry = np.where(lit, cos_r * cos_l / np.maximum(dist2, f32(1e-30)), 0).astype(np.float64)
+    geometry = np.where(lit, cos_r * cos_l / np.maximum(dist2, f32(1e-30)) * w, 0).astype(np.float64)
     geometry = geometry * spread_attenuation(light, np.clip(cos_l, 0, 1).astype(np.float64))
     return (geometry.mean(axis=0) * light_area(light))[:, None] * area_light_radiance(light)[None]
 
 
-def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.ndarray:
+def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, weight=None) -> np.ndarray:
     """Mean irradiance (m, 3) from S samples of the emissive triangles, u (S, m, 2).
+
+    origin: (m, 3), or (S, m, 3) one per sample; weight: (S, m) per-sample weights
+    (0: no ray), or None.
 
     Emitters in the tracer are sampled two ways, combined by Veach's balance
     heuristic (Veach & Guibas 1995): points on the emitters by area, and
@@ -358,18 +387,21 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.nda
     the bright patch of an emitter a texel almost touches (a lamp flush under
     a ceiling); the hemisphere rays catch it.
     """
+    w_s = 1.0 if weight is None else weight.astype(np.float64)
     x, ln, radiance, pdf, _ = emitters.sample(u, pick)
-    to_light = x - origin[None]
+    to_light = x - (origin if origin.ndim == 3 else origin[None])
     dist2 = np.einsum("smk,smk->sm", to_light, to_light)
     dist = np.sqrt(dist2)
     d = to_light / np.maximum(dist, np.float32(1e-30))[..., None]
     cos_r = np.einsum("smk,mk->sm", d, nrm)
     cos_l = np.abs(np.einsum("smk,smk->sm", ln.astype(np.float32), d))
     active = (cos_r > 0) & (cos_l > 0) & (dist > 0)
+    if weight is not None:
+        active &= weight > 0
     # Stop short of the emitter so it does not shadow itself.
     stop = dist - 2 * tracer.offset(x.reshape(-1, 3)).reshape(dist.shape)
     lit = _visible(tracer, origin, d, np.maximum(stop, 0), active)
-    g = np.where(lit, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, 1e-300)
+    g = np.where(lit, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, 1e-300) * w_s
     if not emitters.traced:
         return (g[..., None] * radiance).mean(axis=0)
     # Balance weight of the area strategy: p_light / (p_light + p_cosine), both per solid angle.
@@ -389,7 +421,8 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.nda
          + b_axis.astype(np.float32)[None] * (r * np.sin(phi))[..., None] + nrm[None] * z[..., None])
     samples = w.shape[0]
     o = np.broadcast_to(origin, w.shape).reshape(-1, 3)
-    t_hit, prim = tracer.intersect(o, w.reshape(-1, 3), serial=True)
+    far = None if weight is None else np.where(weight > 0, np.float32(3e38), np.float32(0)).reshape(-1)
+    t_hit, prim = tracer.intersect(o, w.reshape(-1, 3), far, serial=True)
     index = emitters.of_primitive(prim, len(tracer.triangles)).reshape(samples, -1)
     hit = index >= 0
     if np.any(hit):
@@ -398,6 +431,6 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.nda
         t2 = t_hit.reshape(samples, -1).astype(np.float64) ** 2
         p_light = emitters.area_pdf(k) * t2 / np.maximum(cos_e, 1e-12)
         p_cos = z.astype(np.float64) / np.pi  # cos / pi for the sampled direction
-        weight = np.where(hit, np.pi * p_cos / np.maximum(p_light + p_cos, 1e-300), 0.0)
-        total = total + (weight[..., None] * emitters.radiance[k]).mean(axis=0)
+        mis = np.where(hit, np.pi * p_cos / np.maximum(p_light + p_cos, 1e-300), 0.0) * w_s
+        total = total + (mis[..., None] * emitters.radiance[k]).mean(axis=0)
     return total

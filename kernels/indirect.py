@@ -10,14 +10,19 @@ reflected 1..N times.  A gather ray's hit y reflects once more, so the
 radiance leaving y is albedo / pi x E(y) with E(y) holding light of 0..N-1
 reflections:
 - direct_at_hits "exact": E(y) = direct light of the scene's lights at y
-  (shadow rays, direct.direct_light, unbiased) + photons of bounce 1..N-1;
-  emissive surfaces' direct light at y still comes from their bounce-0
-  photons, because area sampling a large emitter from a point next to it has
-  unbounded variance (fireflies in corners).  With N = 1 and no emissive
-  surfaces no photon is traced;
+  (shadow rays, direct.direct_light, unbiased) + photons of bounce 1..N-1.
+  With N = 1 no photon is traced;
 - direct_at_hits "photons": E(y) = photons of bounce 0..N-1 (cheaper with
   many lights; the density estimate blurs direct shadows at y, which the
   gather then averages).
+Emissive surfaces in the ray scene light y by shadow rays in either mode:
+direct.direct_light combines area sampling with hemisphere rays (balance
+heuristic), which bounds the variance next to a large emitter.  Their bounce-0
+photons would blur a lamp's own bright patch into its surroundings: a lamp
+flush under a ceiling lights the ceiling right above it with nearly its full
+radiance, and disc estimates around it carried that onto the ceiling that the
+gather sees (Cornell box: +17% indirect on every wall, +3% without).  Only
+emitters outside the ray scene still use bounce-0 photons.
 Emission at y is not gathered: it is direct light at the texel, which the
 direct pass already holds.  Texels store E / pi, so the result is added to the
 direct lightmap as it is.
@@ -111,17 +116,23 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
 
     exact_direct = s["direct_at_hits"] == "exact"
     first = 1 if exact_direct else 0
+    # Emitters in the ray scene are sampled at the hits with MIS (bounded variance); only
+    # emitters the rays cannot find need their direct light from bounce-0 photons.
+    emitters_exact = has_emitters and bool(getattr(emitters, "traced", False))
+    emitter_first = 1 if emitters_exact else 0
     cut = None
-    if bounces - 1 >= first or (exact_direct and has_emitters):
+    lights_emit = bool(active) and bounces - 1 >= first
+    emitters_emit = has_emitters and bounces - 1 >= emitter_first
+    if lights_emit or emitters_emit:
         clock = time.perf_counter()
         lo = tracer.vertices.min(axis=0).astype(np.float64)
         hi = tracer.vertices.max(axis=0).astype(np.float64)
-        sources = active if bounces - 1 >= first else []
-        emission = photons.emit_photons(sources, emitters if has_emitters else None, int(s["photons"]), rng,
+        sources = active if lights_emit else []
+        emission = photons.emit_photons(sources, emitters if emitters_emit else None, int(s["photons"]), rng,
                                         (lo, hi), tracer=tracer, probes=int(s["probes"]))
         store_from = np.full(len(emission.origins), first)
-        if has_emitters:
-            store_from[emission.source == len(emission.sources) - 1] = 0
+        if emitters_emit:
+            store_from[emission.source == len(emission.sources) - 1] = emitter_first
         photon_map = photons.trace_photons(tracer, emission.origins, emission.directions, emission.flux, albedo,
                                            bounces - 1, rng, store_from=store_from)
         seconds["photon tracing"] += time.perf_counter() - clock
@@ -156,10 +167,12 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             stats["cut lookups"] += len(y)
             stats["exact lookups"] += int(exact.sum())
         seconds["illumination cut"] += time.perf_counter() - start
-        if exact_direct:
+        if exact_direct or emitters_exact:
             clock = time.perf_counter()
             rays_before = tracer.ray_count
-            e += np.pi * direct.direct_light(tracer, y, ny, ny, active, None, hit_settings, rng).astype(np.float64)
+            e += np.pi * direct.direct_light(tracer, y, ny, ny, active if exact_direct else [],
+                                             emitters if emitters_exact else None, hit_settings,
+                                             rng).astype(np.float64)
             stats["direct rays at hits"] += tracer.ray_count - rays_before
             seconds["direct at gather hits"] += time.perf_counter() - clock
         inside["seconds"] += time.perf_counter() - start

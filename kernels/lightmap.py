@@ -143,7 +143,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
 
     phases.begin("texels")
     pages_texels = []
-    all_points, all_normals, all_geo = [], [], []
+    all_points, all_normals, all_geo, all_footprints = [], [], [], []
     leak_moved = leak_buried = 0
     for page, members in sorted(page_members.items()):
         width, height = page_sizes[page]
@@ -167,8 +167,11 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         length = np.linalg.norm(normals, axis=1, keepdims=True)
         normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-300), face)
         geo = face * np.where(np.einsum("ij,ij->i", face, normals) < 0, -1.0, 1.0)[:, None]
-        footprint = texels.texel_world_size(uv_page, world)[tri]
-        points, valid, moved = texels.fix_leaks(tracer, points, normals, geo, footprint, rng)
+        size = texels.texel_world_size(uv_page, world)[tri]
+        points, valid, moved, clear = texels.fix_leaks(tracer, points, normals, geo, size, rng)
+        # Direct light averages over a texel's footprint (as Cycles' bake does) where no
+        # surface crosses it; a texel at a wall's foot keeps its one leak-free point.
+        all_footprints.append(texels.texel_footprint(uv_page, world, cover).pinned(clear).take(valid))
         leak_moved += int(moved.sum())
         leak_buried += int((~valid).sum())
         pages_texels.append((page, width, height, cover, valid, uv_page, members))
@@ -179,6 +182,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
     points = np.concatenate(all_points)
     normals = np.concatenate(all_normals)
     geo = np.concatenate(all_geo)
+    footprints = texels.Footprint.concatenate(all_footprints)
 
     phases.begin("direct")
     emitters = None
@@ -212,7 +216,8 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
     rays_before = tracer.ray_count
     t0 = time.perf_counter()
     light = direct.direct_light(tracer, points, normals, geo, active_lights, emitters, settings, rng,
-                                progress=phases.report, cancelled=cancelled, sun_visibility=sun_maps)
+                                progress=phases.report, cancelled=cancelled, sun_visibility=sun_maps,
+                                footprint=footprints)
     direct_seconds = time.perf_counter() - t0
     if light is None:
         raise Cancelled()

@@ -16,6 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 CANDIDATES_PER_CHUNK = 1 << 20
+# Side of the square, in texels, that a texel's light samples spread over.  Cycles' bake
+# jitters by its pixel differentials, which Blender sets to half a texel (bake.cc,
+# bake_differentials: A = 0.5 / A), so its texels average the central half-texel square.
+FOOTPRINT_WIDTH = 0.5
 
 
 def _candidates(uv_px: np.ndarray, width: int, height: int, grow: float):
@@ -136,6 +140,88 @@ def rasterize(uv_px: np.ndarray, width: int, height: int) -> Coverage:
     return Coverage(width, height, texel[first], tri[first], bary[first].astype(np.float32), score[first] >= 0)
 
 
+@dataclass
+class Footprint:
+    """Where each texel's light samples may go: a square of FOOTPRINT_WIDTH texels around
+    its centre on the page, inside its own triangle.  Cycles' bake does the same (it
+    jitters each sample over that square and retries where the jitter leaves the
+    triangle), so a texel holds the mean over the part of the square its triangle covers.
+
+    step: (N, 2, 3) float32 world displacement across the square along page x and y, metres.
+    shift: (N, 3) float32 from the texel's sample point to its square's centre on the
+    triangle's plane, metres.  bary: (N, 3) float32 barycentrics of that centre (negative
+    outside the triangle); bary_step: (N, 2, 3) float32 their change across the square.
+    A texel with zero steps and bary 1/3 keeps all its samples at its sample point.
+    """
+
+    step: np.ndarray
+    shift: np.ndarray
+    bary: np.ndarray
+    bary_step: np.ndarray
+
+    def __len__(self):
+        return len(self.shift)
+
+    def take(self, index) -> "Footprint":
+        return Footprint(self.step[index], self.shift[index], self.bary[index], self.bary_step[index])
+
+    def pinned(self, keep: np.ndarray) -> "Footprint":
+        """A copy where texels with keep False sample their sample point only."""
+        out = Footprint(self.step.copy(), self.shift.copy(), self.bary.copy(), self.bary_step.copy())
+        out.step[~keep] = 0
+        out.shift[~keep] = 0
+        out.bary[~keep] = 1.0 / 3.0
+        out.bary_step[~keep] = 0
+        return out
+
+    @staticmethod
+    def concatenate(parts: list) -> "Footprint":
+        return Footprint(*(np.concatenate([getattr(p, f) for p in parts])
+                           for f in ("step", "shift", "bary", "bary_step")))
+
+    def sample(self, sl, points: np.ndarray, u: np.ndarray):
+        """Sample positions (S, m, 3) float32 and weights (S, m) float32 of texels ``sl``.
+
+        points: (m, 3) their sample points.  u: (S, m, 2) in [0, 1), stratified over the
+        square.  Samples outside the triangle get weight 0; the rest S / (number inside),
+        so the weighted mean over S is the mean over the covered part.  A texel with no
+        sample inside keeps all S at its sample point.
+        """
+        o = (u - np.float32(0.5)).astype(np.float32)
+        step, bary_step = self.step[sl], self.bary_step[sl]
+        bary = self.bary[sl][None] + o[..., :1] * bary_step[None, :, 0] + o[..., 1:] * bary_step[None, :, 1]
+        inside = np.all(bary >= 0, axis=-1)
+        count = inside.sum(axis=0)
+        none = count == 0
+        inside[:, none] = True
+        o[:, none] = 0
+        shift = np.where(none[:, None], np.float32(0), self.shift[sl])
+        positions = (points.astype(np.float32)[None] + shift[None]
+                     + o[..., :1] * step[None, :, 0] + o[..., 1:] * step[None, :, 1])
+        weight = inside * (np.float32(len(u)) / np.maximum(np.where(none, len(u), count), 1)).astype(np.float32)
+        return positions, weight.astype(np.float32)
+
+
+def texel_footprint(uv_px: np.ndarray, positions_world: np.ndarray, cover: Coverage) -> Footprint:
+    """Footprints of covered texels.  uv_px: (T, 3, 2) page corners in texel units;
+    positions_world: (T, 3, 3) world corners, metres; cover: ``rasterize`` of them."""
+    u = uv_px.astype(np.float64)[cover.triangle]
+    w = positions_world.astype(np.float64)[cover.triangle]
+    a, b, c = u[:, 0], u[:, 1], u[:, 2]
+    double_area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    inv = 1.0 / np.where(np.abs(double_area) > 1e-12, double_area, np.inf)
+    # Gradients of the edge functions (barycentrics are affine on the page).
+    grad_x = np.stack([b[:, 1] - c[:, 1], c[:, 1] - a[:, 1], a[:, 1] - b[:, 1]], axis=1) * inv[:, None]
+    grad_y = np.stack([c[:, 0] - b[:, 0], a[:, 0] - c[:, 0], b[:, 0] - a[:, 0]], axis=1) * inv[:, None]
+    centre = np.stack([cover.texel % cover.width + 0.5, cover.texel // cover.width + 0.5], axis=1)
+    bary = (np.array([1.0, 0.0, 0.0]) + grad_x * (centre[:, :1] - a[:, :1]) + grad_y * (centre[:, 1:] - a[:, 1:]))
+    step = np.stack([np.einsum("nk,nkc->nc", grad_x, w), np.einsum("nk,nkc->nc", grad_y, w)], axis=1)
+    shift = np.einsum("nk,nkc->nc", bary - cover.bary.astype(np.float64), w)
+    width = FOOTPRINT_WIDTH
+    return Footprint((width * step).astype(np.float32), shift.astype(np.float32), bary.astype(np.float32),
+                     (width * np.stack([grad_x, grad_y], axis=1)).astype(np.float32))
+
+
 def texel_world_size(uv_px: np.ndarray, positions_world: np.ndarray) -> np.ndarray:
     """World length of one texel edge per triangle, metres: (T,) from the area ratio."""
     a, b, c = positions_world[:, 0], positions_world[:, 1], positions_world[:, 2]
@@ -155,16 +241,18 @@ def fix_leaks(tracer, points, normals, face_normals, footprint, rng, directions:
     (its texel straddles the wall's foot) moves to just in front of the back
     face's owner.  A point whose every
     tangent ray hits a back face is buried and invalid.  Returns
-    (points (N, 3), valid (N,) bool, moved (N,) bool).
+    (points (N, 3), valid (N,) bool, moved (N,) bool, clear (N,) bool): clear where
+    no surface crosses the texel's footprint, so samples may spread over it.
     """
     n = len(points)
     if n == 0:
-        return points, np.zeros(0, bool)
+        return points, np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, bool)
     tangent, bitangent = orthonormal_basis(normals)
     angles = (np.arange(directions) + rng.random()) * (2 * np.pi / directions)
     best_t = np.full(n, np.inf)
     best_point = points.copy()
     back_hits = np.zeros(n, np.int32)
+    crossed = np.zeros(n, bool)
     lift = tracer.offset(points)
     origin = points + normals * lift[:, None]
     for angle in angles:
@@ -179,6 +267,7 @@ def fix_leaks(tracer, points, normals, face_normals, footprint, rng, directions:
         crossing = np.abs(np.einsum("ij,ij->i", ng, normals)) < 0.9
         back = hit & crossing & (np.einsum("ij,ij->i", ng, d) > 0)
         back_hits += back
+        crossed |= hit & crossing
         closer = back & (t < best_t)
         if np.any(closer):
             hit_point = origin[closer] + d[closer] * t[closer, None]
@@ -188,7 +277,7 @@ def fix_leaks(tracer, points, normals, face_normals, footprint, rng, directions:
             best_t[closer] = t[closer]
     moved = np.isfinite(best_t)
     buried = back_hits == directions
-    return best_point, ~buried, moved
+    return best_point, ~buried, moved, ~crossed
 
 
 def orthonormal_basis(normals: np.ndarray):

@@ -158,3 +158,67 @@ def test_texel_almost_touching_an_emitter_sees_its_full_radiance():
     value = bake_points([], [[0, 0, 0]], [[0, 0, -1.0]], tracer=tracer, samples=256, emitters=emitters)[0, 0]
     assert expected == pytest.approx(1.0, abs=0.01) and x < 0.01
     assert value == pytest.approx(expected, rel=0.02)
+
+
+def flat_page(size=1.0, texels_across=8, height=0.0):
+    """A size x size quad at z = height, UV-mapped straight onto a texels_across^2 page:
+    (tracer triangles (2, 3, 3), texel points (N, 3), normals (N, 3), footprint, cover)."""
+    from kernels import texels
+
+    corners = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    tris = np.array([[0, 1, 2], [0, 2, 3]])
+    world = np.c_[corners * size, np.full(4, height)][tris]
+    uv_px = (corners * texels_across)[tris].astype(np.float32)
+    cover = texels.rasterize(uv_px, texels_across, texels_across)
+    points = np.einsum("nk,nkc->nc", cover.bary.astype(np.float64), world[cover.triangle])
+    footprint = texels.texel_footprint(uv_px, world, cover)
+    return world, points, np.tile(UP, (len(points), 1)), footprint, cover
+
+
+def test_texel_straddling_a_sharp_shadow_edge_reads_the_lit_fraction_of_its_footprint():
+    """Cycles' bake averages a texel over the central half-texel square of its footprint
+    (texels.FOOTPRINT_WIDTH).  A sun shadow edge at x = 3.4 texels (penumbra 0.1 mm, a
+    thousandth of a texel) crosses column 3's square [3.25, 3.75]: lit fraction
+    (3.75 - 3.4) / 0.5 = 0.7, where the centre alone (3.5, lit) reads 1.  A hard light (one
+    ray per texel) keeps that one ray at the centre."""
+    world, points, normals, footprint, cover = flat_page()
+    edge = 3.4 / 8
+    roof = np.array([[-5, -5, 0.5], [edge, -5, 0.5], [edge, 5, 0.5], [-5, 5, 0.5]])
+    tracer = Tracer(np.concatenate([roof, world.reshape(-1, 3)]),
+                    np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [7, 8, 9]]))
+    sun = LightSnapshot("s", "SUN", np.ones(3), direction=-UP, sun_angle=2e-4)
+    settings = BakeSettings(shadow_samples=256)
+    spread = direct.direct_light(tracer, points, normals, normals, [sun], None, settings,
+                                 np.random.default_rng(1), footprint=footprint)[:, 0] * np.pi
+    centre = direct.direct_light(tracer, points, normals, normals, [sun], None, settings,
+                                 np.random.default_rng(1))[:, 0] * np.pi
+    column, row = cover.texel % 8, cover.texel // 8
+    assert np.all(spread[column <= 2] == 0) and np.allclose(spread[column >= 4], 1, rtol=1e-5)
+    # The texel on the quad's diagonal averages its own triangle's half only, as Cycles' does.
+    assert np.allclose(spread[(column == 3) & (row != 3)], 0.7, atol=0.02)
+    assert np.allclose(centre[column == 3], 1, rtol=1e-5)
+    hard = LightSnapshot("h", "SUN", np.ones(3), direction=-UP)
+    one_ray = direct.direct_light(tracer, points, normals, normals, [hard], None, settings,
+                                  np.random.default_rng(1), footprint=footprint)[:, 0] * np.pi
+    assert np.allclose(one_ray[column == 3], 1, rtol=1e-5)
+
+
+def test_ceiling_texel_half_over_a_flush_lamp_reads_half_its_radiance():
+    """A lamp 0.1 mm under a ceiling (the Cornell box's) lights only the ceiling right above
+    it, with nearly its full radiance.  A texel whose footprint square is half over the lamp's
+    edge holds half of that (Cycles: 4.3-5.3 next to 11 over the lamp); its centre alone
+    reads all or nothing."""
+    world, points, _, footprint, cover = flat_page(height=1.0)
+    normals = np.tile(-UP, (len(points), 1))
+    edge = 3.5 / 8  # through the centres of column 3: half of each square over the lamp
+    lamp = np.array([[edge, 0.0, 1 - 1e-4], [1.0, 0.0, 1 - 1e-4], [1.0, 1.0, 1 - 1e-4], [edge, 1.0, 1 - 1e-4]])
+    tris = lamp[[[0, 1, 2], [0, 2, 3]]]
+    tracer = Tracer(np.concatenate([tris.reshape(-1, 3), world.reshape(-1, 3)]), np.arange(12).reshape(4, 3))
+    emitters = direct.EmitterSet(tris, np.ones((2, 3)), np.arange(2), traced=True)
+    value = direct.direct_light(tracer, points, normals, normals, [], emitters, BakeSettings(emissive_samples=256),
+                                np.random.default_rng(2), footprint=footprint)[:, 0]
+    column, row = cover.texel % 8, cover.texel // 8
+    inner = (row >= 1) & (row <= 6) & (row != column)  # away from the lamp's far edges and the diagonal
+    assert np.all(value[column <= 2] < 0.01)
+    assert np.allclose(value[inner & (column >= 4) & (column <= 6)], 1, atol=0.02)
+    assert np.allclose(value[inner & (column == 3)], 0.5, atol=0.04)

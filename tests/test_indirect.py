@@ -142,17 +142,17 @@ def test_photon_map_of_bounces_1_to_n_is_the_n_bounce_indirect_irradiance():
         assert e[:, 1].mean() / np.pi == pytest.approx(sphere_closed_form(100.0, area, 0.6, bounces), rel=0.02)
 
 
-def room_case(rho, seed=1, cells=6, per_triangle=12, le=1.0):
+def room_case(rho, seed=1, cells=6, per_triangle=12, le=1.0, traced=False):
     v, f = box_room(cells=cells)
     tracer = Tracer(v, f)
     rng = np.random.default_rng(seed)
     points, normals, _ = surface_points(v, f, per_triangle, rng, inside=[2.0, 1.5, 1.25])
-    emitters = direct.EmitterSet(v[f], np.full((len(f), 3), le), np.arange(len(f)))
+    emitters = direct.EmitterSet(v[f], np.full((len(f), 3), le), np.arange(len(f)), traced=traced)
     return tracer, points, normals, emitters, np.full((len(f), 3), float(rho)), rng
 
 
-@pytest.mark.parametrize("bounces", [1, 3])
-def test_emissive_room_holds_le_1_minus_rho_n_plus_1_over_1_minus_rho(bounces):
+@pytest.mark.parametrize("bounces,traced", [(1, False), (3, False), (1, True), (3, True)])
+def test_emissive_room_holds_le_1_minus_rho_n_plus_1_over_1_minus_rho(bounces, traced):
     """A closed room whose walls all emit Le, albedo rho.  Radiance is uniform, so the incident
     radiance after k reflections is Le rho^k and the irradiance pi Le rho^k.  A texel stores
     E / pi of a white surface: direct part Le (k = 0), indirect part with N bounces
@@ -160,9 +160,10 @@ def test_emissive_room_holds_le_1_minus_rho_n_plus_1_over_1_minus_rho(bounces):
     Le (1 - rho^(N+1)) / (1 - rho), the room's N-bounce radiance (Le / (1 - rho) as N grows).
     Measured over 4 seeds: mean within 1.6%, texels within 12.4% (corner texels); asserted 3%
     and 20%.  The direct part is checked too, with Zenith's direct pass (256 samples, mean within
-    0.5%), at texels away from the room's edges."""
+    0.5%), at texels away from the room's edges.  traced: the emitters are in the ray scene, so
+    the gather's hits take their direct light from MIS shadow rays instead of bounce-0 photons."""
     rho, le = 0.6, 1.0
-    tracer, points, normals, emitters, albedo, rng = room_case(rho, le=le)
+    tracer, points, normals, emitters, albedo, rng = room_case(rho, le=le, traced=traced)
     value, stats = indirect.indirect_light(tracer, points, normals, normals, [], emitters, albedo,
                                            dict(FAST, bounces=bounces), rng)
     indirect_expected = le * rho * (1 - rho ** bounces) / (1 - rho)

@@ -1,6 +1,7 @@
 """Texel coverage and sample placement (kernels only)."""
 
 import numpy as np
+import pytest
 
 from kernels import post, texels
 from kernels.raytrace import Tracer
@@ -17,7 +18,7 @@ def test_sample_points_under_a_wall_move_out_in_front_of_its_faces():
     tracer = wall_box()
     points = np.array([[0.08, 0, 0], [-0.08, 0, 0], [2.0, 0, 0]])
     up = np.tile([0, 0, 1.0], (3, 1))
-    moved_points, valid, moved = texels.fix_leaks(tracer, points, up, up, np.full(3, 1 / 6),
+    moved_points, valid, moved, _ = texels.fix_leaks(tracer, points, up, up, np.full(3, 1 / 6),
                                                   np.random.default_rng(0))
     assert moved.tolist() == [True, True, False] and valid.all()
     assert moved_points[0, 0] > 0.15 and moved_points[1, 0] < -0.15  # just outside each face
@@ -58,3 +59,28 @@ def test_seam_stitching_makes_both_sides_agree():
     flat = out.reshape(-1)
     va, vb = (wa * flat[ia]).sum(1), (wb * flat[ib]).sum(1)
     assert np.max(np.abs(va - vb)) < 1e-3 and abs(va.mean() - 2.0) < 0.1
+
+
+def test_footprint_samples_stay_inside_their_triangle_and_average_the_covered_square():
+    """A texel whose footprint square (FOOTPRINT_WIDTH texels across its centre) straddles its
+    triangle's edge keeps only samples inside the triangle, weighted to average over the
+    covered part: a right triangle x + y < 4.1 texels; the texel at (1, 2) has its square
+    [1.25, 1.75] x [2.25, 2.75] cut by the diagonal, so the weighted samples' mean position is
+    the centroid of the square below the line."""
+    tri = np.array([[[0.0, 0.0], [4.1, 0.0], [0.0, 4.1]]], np.float32)
+    world = np.array([[[0, 0, 0], [4.1, 0, 0], [0, 4.1, 0]]], float)  # one metre per texel
+    cover = texels.rasterize(tri, 8, 8)
+    footprint = texels.texel_footprint(tri, world, cover)
+    k = int(np.flatnonzero(cover.texel == 2 * 8 + 1)[0])
+    points = np.einsum("nk,nkc->nc", cover.bary.astype(np.float64), world[cover.triangle])
+    g = np.arange(64) + 0.5
+    u = np.stack(np.meshgrid(g / 64, g / 64), axis=-1).reshape(-1, 1, 2).astype(np.float32)
+    positions, weight = footprint.sample(slice(k, k + 1), points[k:k + 1].astype(np.float32), u)
+    p, w = positions[:, 0].astype(np.float64), weight[:, 0].astype(np.float64)
+    inside = w > 0
+    assert np.all(p[inside, 0] + p[inside, 1] <= 4.1 + 1e-4) and w.mean() == pytest.approx(1.0, rel=1e-6)
+    # The square's part below x + y = 4.1: the square minus a corner triangle of legs 0.4.
+    x, y = np.meshgrid(1.25 + 0.5 * g / 64, 2.25 + 0.5 * g / 64)
+    below = x + y < 4.1
+    np.testing.assert_allclose((p * w[:, None]).mean(axis=0)[:2], [x[below].mean(), y[below].mean()], atol=2e-3)
+    assert inside.mean() == pytest.approx(below.mean(), abs=1e-9)
