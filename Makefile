@@ -2,7 +2,7 @@ PY ?= python3
 VENV := .venv
 VPY := $(VENV)/bin/python
 
-.PHONY: demo test build bench bench-tradeoff bench-shadowmaps clean
+.PHONY: demo demo-time-of-day test build bench bench-tradeoff bench-shadowmaps clean
 
 $(VPY): requirements.txt
 	$(PY) -m venv $(VENV)
@@ -12,6 +12,9 @@ $(VPY): requirements.txt
 
 demo: $(VPY)
 	$(VPY) demo/level.py --out demo/out
+
+demo-time-of-day: $(VPY)
+	$(VPY) demo/time_of_day.py
 
 test: $(VPY)
 	$(VPY) -m pytest tests -q

@@ -84,7 +84,8 @@ def run_bake(args) -> dict:
         **{key: getattr(args, key) for key in ("shadow_samples", "emissive_samples", "sky_rays", "photons",
                                                "cut_threshold", "clusters", "gather_rays")},
     }
-    sky = skylight.spec_from_args(args, skylight.spec_from_scene(scene, args.preset))
+    preset = args.preset or props.preset
+    sky = skylight.spec_from_args(args, skylight.spec_from_scene(scene, preset), table_sizes=preset)
     job = bake_job.BakeJob(bpy.context, args.preset, args.output, args.bounces, overrides, sky=sky)
     job._progress = _progress_printer(job)
     report = job.run_blocking()

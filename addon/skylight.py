@@ -724,12 +724,13 @@ def _parse_location(text):
     return lat, lon, tz
 
 
-def spec_from_args(args, default: sky_model.SkySpec | None = None):
+def spec_from_args(args, default: sky_model.SkySpec | None = None, table_sizes: str | None = None):
     """The SkySpec the bake's sky options ask for, or None for no sky light.
 
     --sky none: None. No --sky: the scene's sky (default) with the given options applied, or,
     with no scene sky, 'cie' if --cie-type is given, 'atmosphere' if any other sky option is,
-    else None. --sun and --time exclude each other; --time needs --location.
+    else None. --sun and --time exclude each other; --time needs --location. table_sizes: the
+    atmosphere tables of a sky made here (the bake preset's; a scene sky keeps its own).
     """
     kind = getattr(args, "sky", None)
     cie_type = getattr(args, "cie_type", None)
@@ -758,6 +759,8 @@ def spec_from_args(args, default: sky_model.SkySpec | None = None):
         else:
             return None
     fields = {} if default is None else {k: v for k, v in json.loads(default.to_json()).items()}
+    if default is None and table_sizes is not None:
+        fields["table_sizes"] = table_sizes
     fields["kind"] = kind
     if cie_type is not None:
         if kind != "cie":

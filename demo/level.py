@@ -81,21 +81,27 @@ def build(scale=1, subdivisions=0):
     return bpy.context.scene
 
 
-def render(path, samples=16):
+def render(path, samples=16, size=(960, 540), exposure=-1.5):
+    """Cycles with zero bounces (the baked light is the whole image) from the demo camera.
+    A World that Zenith made (its sky) stays; any other is replaced by a black one. exposure
+    -1.5: the sunlit floor is otherwise past white."""
     import bpy
 
     scene = bpy.context.scene
-    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(cam)
+    cam = bpy.data.objects.get("Camera")
+    if cam is None:
+        cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+        scene.collection.objects.link(cam)
     cam.location = (11, -12, 9)
     cam.rotation_euler = (math.radians(62), 0, math.radians(42))
     scene.camera = cam
     scene.render.engine = "CYCLES"
     scene.cycles.samples = samples
-    scene.cycles.max_bounces = 0  # the baked light is the whole image
-    scene.render.resolution_x, scene.render.resolution_y = 960, 540
-    scene.view_settings.exposure = -1.5  # the sunlit floor is otherwise past white
-    scene.world = bpy.data.worlds.new("World")
+    scene.cycles.max_bounces = 0
+    scene.render.resolution_x, scene.render.resolution_y = size
+    scene.view_settings.exposure = exposure
+    if scene.world is None or not scene.world.name.startswith("Zenith"):
+        scene.world = bpy.data.worlds.new("World")
     scene.render.image_settings.file_format = "PNG"
     scene.render.filepath = path
     bpy.ops.render.render(write_still=True)
