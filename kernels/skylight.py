@@ -45,6 +45,7 @@ from .texels import orthonormal_basis
 SKY_KINDS = ("cie", "atmosphere", "uniform")
 WINDOWS = ("none", "hann", "lanczos")
 DAY_RANGE_DEG = (0.0, 90.0)  # sun elevations of the shape polynomial
+TWILIGHT_DEGREE = 8  # the atmosphere's twilight polynomial, [lowest sun, 0] deg
 IRRADIANCE_STEP_DEG = 0.25  # the level table's spacing (log-linear interpolation)
 LEVEL_SUBDIVISIONS = 16  # level nodes per cell of the atmosphere's irradiance table
 CIE_QUADRATURE = 48  # cie.hemisphere_quadrature nodes in cos Z (4 n^2 directions)
@@ -419,7 +420,9 @@ class SkyFit:
 
     The sky is level x shape: shape = SH / horizontal irradiance, a Chebyshev polynomial per
     coefficient and channel over the day, elevation in [e0, e1] = DAY_RANGE_DEG mapped to
-    x = (2 e - e0 - e1) / (e1 - e0); below the horizon the shape stays that of e0. The level
+    x = (2 e - e0 - e1) / (e1 - e0); below the horizon the atmosphere's shape has a second
+    polynomial over twilight, [the lowest sun, e0] (one polynomial over both misses by 30% at
+    the horizon, measured), and the CIE shape stays that of e0 (its sun sits on the horizon). The level
     (horizontal sky irradiance, W/m^2/nm) is tabulated every IRRADIANCE_STEP_DEG and at
     LEVEL_SUBDIVISIONS points per cell of the atmosphere's irradiance table, and interpolated
     log-linearly: that table is piecewise linear in its mu_s coordinate and spans six decades
@@ -432,6 +435,8 @@ class SkyFit:
     all coefficients and channels). holdout_error: the same for level x shape against the
     direct projection (`project_sky_sh`) at elevations midway between fit nodes. level_error:
     max relative error of the interpolated level midway between its nodes (daytime).
+    twilight: (twilight degree + 1, bands^2, 3) over twilight_range_deg, or None; twilight_error:
+    its holdout error (as holdout_error) midway between its nodes.
     """
 
     kind: str
@@ -446,6 +451,9 @@ class SkyFit:
     holdout_error: float
     level_error: float
     sun_level: np.ndarray | None = None  # (M, 3) sun_irradiance at level_elevations_deg, strength 1
+    twilight: np.ndarray | None = None
+    twilight_range_deg: tuple | None = None
+    twilight_error: float = 0.0
 
     def _interpolate(self, table: np.ndarray, elevation_deg: float) -> np.ndarray:
         el = float(elevation_deg)
@@ -476,10 +484,13 @@ class SkyFit:
     def shape(self, elevation_deg: float) -> np.ndarray:
         """Polynomial shape (bands^2, C) at azimuth 0."""
         e0, e1 = self.elevation_range_deg
+        table = self.chebyshev
+        if self.twilight is not None and float(elevation_deg) < e0:
+            table, (e0, e1) = self.twilight, self.twilight_range_deg
         el = float(np.clip(elevation_deg, e0, e1))
         x = (2.0 * el - e0 - e1) / (e1 - e0) if e1 > e0 else 0.0
-        k, c = self.chebyshev.shape[1:]
-        return np.polynomial.chebyshev.chebval(x, self.chebyshev.reshape(self.degree + 1, -1)).reshape(k, c)
+        k, c = table.shape[1:]
+        return np.polynomial.chebyshev.chebval(x, table.reshape(len(table), -1)).reshape(k, c)
 
     def coefficients(self, elevation_deg: float, azimuth_deg: float = 0.0, strength: float = 1.0,
                      window: str = "none") -> np.ndarray:
@@ -498,7 +509,10 @@ class SkyFit:
                 "elevation_range_deg": list(self.elevation_range_deg), "chebyshev": self.chebyshev.tolist(),
                 "level_elevations_deg": self.level_elevations_deg.tolist(), "level": self.level.tolist(),
                 "fit_error": self.fit_error, "holdout_error": self.holdout_error, "level_error": self.level_error,
-                "sun_level": None if self.sun_level is None else self.sun_level.tolist()}
+                "sun_level": None if self.sun_level is None else self.sun_level.tolist(),
+                "twilight": None if self.twilight is None else self.twilight.tolist(),
+                "twilight_range_deg": None if self.twilight_range_deg is None else list(self.twilight_range_deg),
+                "twilight_error": self.twilight_error}
 
     @classmethod
     def from_dict(cls, data: dict) -> "SkyFit":
@@ -506,7 +520,22 @@ class SkyFit:
                    tuple(data["elevation_range_deg"]), np.asarray(data["chebyshev"], np.float64),
                    np.asarray(data["level_elevations_deg"], np.float64), np.asarray(data["level"], np.float64),
                    float(data["fit_error"]), float(data["holdout_error"]), float(data["level_error"]),
-                   None if data.get("sun_level") is None else np.asarray(data["sun_level"], np.float64))
+                   None if data.get("sun_level") is None else np.asarray(data["sun_level"], np.float64),
+                   None if data.get("twilight") is None else np.asarray(data["twilight"], np.float64),
+                   None if data.get("twilight_range_deg") is None else tuple(data["twilight_range_deg"]),
+                   float(data.get("twilight_error", 0.0)))
+
+
+def _fit_shape(spec: SkySpec, nodes, elevation_range, degree: int, bands: int, cache_dir=None):
+    """Chebyshev coefficients (degree + 1, bands^2, 3) of the atmosphere's shape over
+    elevation_range, fitted at nodes (deg), and the fit's error at the nodes."""
+    e0, e1 = elevation_range
+    samples = np.stack([_shape_at_azimuth_zero(spec, e, bands, cache_dir) for e in nodes])
+    x = (2.0 * nodes - e0 - e1) / (e1 - e0)
+    flat = samples.reshape(len(nodes), -1)
+    chebyshev = np.polynomial.chebyshev.chebfit(x, flat, degree).reshape(degree + 1, bands * bands, 3)
+    fitted = np.polynomial.chebyshev.chebval(x, chebyshev.reshape(degree + 1, -1)).T
+    return chebyshev, float(np.max(np.linalg.norm(fitted - flat, axis=1) / np.linalg.norm(flat, axis=1)))
 
 
 def _table_kinks_deg(spec: SkySpec, low: float, cache_dir=None) -> np.ndarray:
@@ -573,15 +602,16 @@ def sky_fit_table(spec: SkySpec, bands: int | None = None, degree: int | None = 
         chebyshev = shape_fit.chebyshev[:, :, None]
         fit_error = shape_fit.fit_error
     else:
-        samples = np.stack([_shape_at_azimuth_zero(spec, e, bands, cache_dir) for e in nodes])
-        x = (2.0 * nodes - e0 - e1) / (e1 - e0)
-        flat = samples.reshape(len(nodes), -1)
-        chebyshev = np.polynomial.chebyshev.chebfit(x, flat, degree).reshape(degree + 1, bands * bands, 3)
-        fitted = np.polynomial.chebyshev.chebval(x, chebyshev.reshape(degree + 1, -1)).T
-        fit_error = float(np.max(np.linalg.norm(fitted - flat, axis=1) / np.linalg.norm(flat, axis=1)))
+        chebyshev, fit_error = _fit_shape(spec, nodes, (e0, e1), degree, bands, cache_dir)
+    twilight = twilight_error = twilight_nodes = None
+    if spec.kind == "atmosphere" and low < e0:
+        twilight_degree = min(degree, TWILIGHT_DEGREE)
+        twilight_nodes = _chebyshev_nodes(low, e0, 2 * twilight_degree + 3)
+        twilight, twilight_error = _fit_shape(spec, twilight_nodes, (low, e0), twilight_degree, bands, cache_dir)
+        fit_error = max(fit_error, twilight_error)
     sun_level = sun_irradiance(dataclasses.replace(spec, strength=1.0), level_nodes, cache_dir)
     fit = SkyFit(spec.kind, key, bands, degree, (e0, e1), chebyshev, level_nodes, level, fit_error, 0.0, 0.0,
-                 sun_level)
+                 sun_level, twilight, None if twilight is None else (low, e0))
 
     level_mid = 0.5 * (level_nodes[1:] + level_nodes[:-1])
     day = level_mid >= 0.0
@@ -594,6 +624,10 @@ def sky_fit_table(spec: SkySpec, bands: int | None = None, degree: int | None = 
         truth = project_sky_sh(plain.with_sun(e, 0.0), bands, cache_dir)
         errors.append(np.linalg.norm(fit.coefficients(e) - truth) / np.linalg.norm(truth))
     fit.holdout_error = float(max(errors))
+    if twilight is not None:
+        fit.twilight_error = float(max(
+            np.linalg.norm(fit.coefficients(e) - (truth := project_sky_sh(plain.with_sun(e, 0.0), bands, cache_dir)))
+            / np.linalg.norm(truth) for e in 0.5 * (twilight_nodes[1:] + twilight_nodes[:-1])))
     with _LOCK:
         _FITS[key] = fit
     return fit

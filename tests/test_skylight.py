@@ -119,6 +119,25 @@ def test_sky_below_the_lowest_sun_is_black_and_twilight_is_finite():
         assert np.isfinite(dusk).all() and 0 < dusk[0].max() < 0.1 * noon[0].max()
 
 
+def test_the_atmospheres_twilight_has_its_own_polynomial():
+    """Suns between the lowest (-12 deg) and the horizon: the twilight polynomial against direct
+    projection. Measured on draft tables: 0.8% at -1 deg, 3.0% at -4 deg, 12.9% at -8 deg (where
+    the level table's linear twilight interpolation dominates); holding the day's shape of 0 deg
+    missed by 7%, 30% and 63% (preview tables)."""
+    spec = skylight.SkySpec(kind="atmosphere", **DRAFT)
+    fit = skylight.sky_fit_table(spec, bands=3)
+    assert fit.twilight is not None and fit.twilight_range_deg[1] == skylight.DAY_RANGE_DEG[0]
+    errors = {}
+    for elevation in (-1.0, -4.0, -8.0):
+        direct = skylight.project_sky_sh(spec.with_sun(elevation, 0.0), 3)
+        errors[elevation] = np.linalg.norm(fit.coefficients(elevation) - direct) / np.linalg.norm(direct)
+    print("twilight fit errors:", {k: round(float(v), 4) for k, v in errors.items()},
+          f"twilight hold-out {fit.twilight_error:.3f}")
+    assert errors[-1.0] < 0.03 and errors[-4.0] < 0.06 and errors[-8.0] < 0.3
+    back = skylight.SkyFit.from_dict(fit.to_dict())
+    np.testing.assert_allclose(back.coefficients(-5.0, 40.0), fit.coefficients(-5.0, 40.0), rtol=1e-12)
+
+
 def test_sky_spec_round_trips_and_takes_the_sun_from_place_and_time():
     spec = skylight.SkySpec.from_time(48.85, 2.35, "2024-06-21 16:00", 2.0, kind="cie", cie_type=13, bands=4)
     elevation, azimuth = skylight.solar_position(48.85, 2.35, 2024, 6, 21, 16, 0, 0, 2.0)
