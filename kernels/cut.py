@@ -23,9 +23,13 @@ photons (finer than the exact estimate's own disc gains nothing).  Cut nodes
 keep the exact estimate at their representative over a disc of up to 16k of
 their photons (the representative left out of its own estimate) and are
 blended at a query with radial-basis weights max(0, 1 - (d / l)^2) *
-max(0, n_j . n), l = 1.5 x the distance from the representative to the node's
-farthest photon.  A lookup descends the tree by its split planes to its home
-cut node and blends that node's neighbours (cut nodes whose supports meet).
+max(0, n_j . n) * max(0, 1 - h / (0.1 l)), l = 1.5 x the distance from the
+representative to the node's farthest photon, h the query's distance from the
+node's plane (a node lights its own surface, not a parallel wall behind it).
+A lookup descends the tree by its split planes to its home cut node and blends
+that node's 16 nearest neighbours (cut nodes whose supports meet), or all of
+them where none of those weighs it; a query no node reaches reads 0: no photon
+nearby faces its way (the k nearest would lie beyond a wall).
 With threshold 0 no node is ever accepted: the cut ends in "unresolved"
 leaves, and a query that one reaches gets the exact estimate, so threshold 0
 is the full photon estimate.
@@ -48,6 +52,8 @@ COARSE = 16  # photons per node of the coarse cut, in units of k
 WIDE = 16  # an accepted node's value averages up to WIDE x k photons
 SUPPORT = 1.5  # a cut node's radial-basis support, in units of its photons' farthest reach
 COHERENT = 0.8  # least n_j . n_rep in an accepted node (37 degrees)
+NEIGHBOURS = 16  # cut nodes a lookup blends: its home node and those nearest it
+PLANE = 0.1  # a node's weight falls to 0 this far off its plane, in units of its support
 
 
 def _segment_min_max(values: np.ndarray, bounds: np.ndarray):
@@ -544,13 +550,13 @@ class IlluminationCut:
         return centre, normal, value, support, keys // 6
 
     def _neighbours(self):
-        """For every cut node, the cut nodes whose support sphere meets its own (itself
-        included), as CSR arrays: a lookup blends its home node's list."""
+        """For every cut node, the NEIGHBOURS nearest cut nodes whose support sphere meets its
+        own (itself first), as CSR arrays: a lookup blends its home node's list."""
         c = len(self.centre)
         self.max_level = max((l for l in range(self.depth + 1) if np.any(self.state[l] == 1)), default=0)
         if c == 0:
-            self.neighbour_start = np.zeros(1, np.int64)
-            self.neighbour_index = np.zeros(0, np.int64)
+            self.neighbour_start = self.all_start = np.zeros(1, np.int64)
+            self.neighbour_index = self.all_index = np.zeros(0, np.int64)
             return
         tree = KdTree(self.centre, 4)
         # |c_i - c_j| <= l_i + l_j <= 2 max(l_i, l_j): the larger of the two finds the pair.
@@ -560,8 +566,17 @@ class IlluminationCut:
         second = np.concatenate([j, q])
         d2 = np.concatenate([d2, d2])
         meet = d2 <= (self.support[first] + self.support[second]) ** 2
-        pair = np.unique(first[meet] * c + second[meet])
-        first, second = pair // c, pair % c
+        pair, keep = np.unique(first[meet] * c + second[meet], return_index=True)
+        first, second, d2 = pair // c, pair % c, d2[meet][keep]
+        # The NEIGHBOURS nearest of them only: supports overlap so much that the full lists
+        # average 120 nodes (Cornell box), and a lookup's cost is its list's length.
+        # A lookup none of them weighs (across a crease from all of them) tries the full list.
+        order = np.lexsort((d2, first))
+        first, second = first[order], second[order]
+        self.all_start = np.concatenate([[0], np.cumsum(np.bincount(first, minlength=c))])
+        self.all_index = second
+        rank = np.arange(len(first)) - np.searchsorted(first, first)
+        first, second = first[rank < NEIGHBOURS], second[rank < NEIGHBOURS]
         self.neighbour_start = np.concatenate([[0], np.cumsum(np.bincount(first, minlength=c))])
         self.neighbour_index = second
 
@@ -586,8 +601,9 @@ class IlluminationCut:
 
     def irradiance(self, points: np.ndarray, normals: np.ndarray):
         """E (Q, 3) W/m^2 at points with unit normals: radial-basis blend of the cut nodes
-        that reach each point, or the exact estimate where an unresolved node reaches it or
-        no node does.  Returns (E, exact (Q,) bool)."""
+        that reach each point, the exact estimate where an unresolved node reaches it, and 0
+        where no node does (no photon nearby faces the point's way).
+        Returns (E, exact (Q,) bool)."""
         points = np.asarray(points, np.float64).reshape(-1, 3)
         normals = np.asarray(normals, np.float64).reshape(-1, 3)
         n = len(points)
@@ -595,27 +611,40 @@ class IlluminationCut:
         exact = np.ones(n, bool)
         if self.photons.count == 0 or n == 0:
             return e, np.zeros(n, bool)
+        missed = np.zeros(n, bool)
         for start in range(0, n, LOOKUPS_PER_CHUNK):
             sl = slice(start, min(start + LOOKUPS_PER_CHUNK, n))
-            e[sl], exact[sl] = self._blend(points[sl], normals[sl])
+            e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], self.neighbour_start,
+                                                       self.neighbour_index)
+        retry = np.flatnonzero(missed)
+        for start in range(0, len(retry), LOOKUPS_PER_CHUNK):
+            sl = retry[start:start + LOOKUPS_PER_CHUNK]
+            e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], self.all_start, self.all_index)
+        # No node reaches a lookup whose surface no photon faces (the inside of a closed box,
+        # the floor under it): there the k nearest photons would lie beyond the walls.
+        e[missed] = 0.0
         if np.any(exact):
             e[exact] = self.photons.irradiance(points[exact], normals[exact])[0]
         return e, exact
 
-    def _blend(self, x: np.ndarray, nrm: np.ndarray):
+    def _blend(self, x: np.ndarray, nrm: np.ndarray, list_start: np.ndarray, list_index: np.ndarray):
         n = len(x)
         home = self.home(x)
-        start = self.neighbour_start[home]
-        ci, q = _expand(start, self.neighbour_start[home + 1] - start)
-        ci = self.neighbour_index[ci]
+        start = list_start[home]
+        ci, q = _expand(start, list_start[home + 1] - start)
+        ci = list_index[ci]
         d = x[q] - self.centre[ci]
+        # A node stands for its own surface: a lookup off the node's plane (another wall
+        # facing the same way, the inside of a box beside it) gets none of its light.
+        off_plane = np.abs(np.einsum("ij,ij->i", d, self.normal[ci])) / (PLANE * self.support[ci])
         w = (np.maximum(0.0, 1.0 - np.einsum("ij,ij->i", d, d) / self.support[ci] ** 2)
-             * np.maximum(0.0, np.einsum("ij,ij->i", self.normal[ci], nrm[q])))
+             * np.maximum(0.0, np.einsum("ij,ij->i", self.normal[ci], nrm[q]))
+             * np.maximum(0.0, 1.0 - off_plane))
         ok = self.resolved[ci]
         exact = np.zeros(n, bool)
         exact[q[(~ok) & (w > 0)]] = True
+        reached = np.bincount(q, w, minlength=n) > 0
         w = np.where(ok, w, 0.0)
         weight = np.bincount(q, w, minlength=n)
         value = np.stack([np.bincount(q, w * self.irradiance_values[ci, c], minlength=n) for c in range(3)], axis=1)
-        exact |= weight <= 0
-        return value / np.maximum(weight, TINY)[:, None], exact
+        return value / np.maximum(weight, TINY)[:, None], exact, ~reached

@@ -160,6 +160,10 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     def radiance_at(y, ny, prim):
         """Radiance leaving gather hits towards the gather origin: albedo / pi x E(y)."""
         start = time.perf_counter()
+        out = np.zeros((len(y), 3))
+        # Black surfaces (a lamp's own mesh) reflect nothing: no lookup, no shadow rays.
+        live = np.flatnonzero(albedo[prim].max(axis=1) > 0)
+        y, ny, prim = y[live], ny[live], prim[live]
         e = np.zeros((len(y), 3))
         if cut is not None:
             value, exact = cut.irradiance(y, ny)
@@ -176,7 +180,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             stats["direct rays at hits"] += tracer.ray_count - rays_before
             seconds["direct at gather hits"] += time.perf_counter() - clock
         inside["seconds"] += time.perf_counter() - start
-        return albedo[prim] * e / np.pi
+        out[live] = albedo[prim] * e / np.pi
+        return out
 
     clock = time.perf_counter()
 

@@ -401,3 +401,30 @@ def test_interpolation_never_crosses_a_wall():
     lit = points[:, 0] < 2.01
     assert np.all(value[~lit] == 0)
     assert value[lit].min() > 0.5
+
+
+def test_floor_under_a_closed_box_stays_dark():
+    """A lidded box without a bottom stands on the lit floor of a room (the Cornell box's
+    blocks): no light reaches the floor under it or its inner faces.  Photon estimates and cut
+    nodes outside must not reach in, though the box's far walls face the same way as the
+    outer faces of its near walls, and the floor under it is the floor outside's plane.
+    Before cut nodes kept to their own plane (and a lookup no node reaches read 0, not the k
+    nearest photons beyond the walls): 6.7% of the floor outside here, 52% in the Cornell box.
+    Measured 0; asserted 1%."""
+    vr, fr = box_room(size=(4.0, 3.0, 2.5), cells=6)
+    vb, fb = box_room(size=(0.6, 0.6, 0.8), cells=2, origin=(1.7, 1.2, 0.0))
+    lidded = ~(vb[fb][:, :, 2] == 0).all(axis=1)  # no bottom: it stands on the room's floor
+    v, f = np.concatenate([vr, vb]), np.concatenate([fr, fb[lidded] + len(vr)])
+    tracer = Tracer(v, f)
+    rng = np.random.default_rng(7)
+    floor = (vr[fr][:, :, 2] == 0).all(axis=1)
+    points, _, _ = surface_points(vr, fr[floor], 60, rng)
+    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    under = np.all((points[:, :2] > [1.72, 1.22]) & (points[:, :2] < [2.28, 1.78]), axis=1)
+    near = np.all((points[:, :2] > [1.2, 0.7]) & (points[:, :2] < [2.8, 2.3]), axis=1) & ~np.all(
+        (points[:, :2] > [1.68, 1.18]) & (points[:, :2] < [2.32, 1.82]), axis=1)
+    albedo = np.full((len(f), 3), 0.7)
+    value, _ = indirect.indirect_light(tracer, points, normals, normals, [point_light(200.0, [1.0, 0.8, 2.2])],
+                                       None, albedo, dict(FAST, bounces=2), rng)
+    assert under.sum() > 30 and value[near, 0].mean() > 0
+    assert value[under, 0].mean() < 0.01 * value[near, 0].mean()
