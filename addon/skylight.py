@@ -6,10 +6,11 @@ What the bake calls (kernels/skylight.py does the physics):
   channels per file (group g holds coefficients 3g, 3g+1, 3g+2; interreflected transfer, one
   per colour channel, holds coefficient g's R, G, B in group g).
 - `wire_prt`: a shared node group "Zenith Sky PRT" samples those images on the Lightmap UV and
-  computes albedo x dot(transfer, sky SH) / pi; the sky SH coefficients are the default values
-  of the first (vector) input of its "Zenith Sky SH k" Vector Math nodes (one per coefficient,
-  X Y Z = R G B radiance), so one write relights every material. Its colour is added to what
-  feeds writeback.wire_material's "Zenith Emission".
+  computes albedo x dot(transfer, sky SH) / pi; the sky SH coefficient k is the scene's custom
+  property "zenith_sky_sh_k" (R, G, B radiance), read by a View Layer Attribute node, so a
+  relight writes nine scene properties whatever the number of materials (writing node socket
+  values instead cost 0.37 ms per material per frame, bench/sky.py). Its colour is added to
+  what feeds writeback.wire_material's "Zenith Emission".
 - `update_sky_time` and the frame-change handler: the spec lives as JSON in
   scene["zenith_sky"]; on every frame the handler reads the time of day (scene.zenith.
   time_of_day when the properties have it, else the animatable custom property
@@ -48,6 +49,7 @@ FIT_KEY = "zenith_sky_fit"  # scene custom property: SkyFit JSON (no refit after
 FIT_KEY_KEY = "zenith_sky_fit_key"  # the stored fit's SkySpec.fit_key
 TIME_KEY = "zenith_time_of_day"  # scene custom property: local clock hours, animatable
 COEFFICIENT_NODE = "Zenith Sky SH {}"
+COEFFICIENT_PROPERTY = "zenith_sky_sh_{}"  # scene custom property: (R, G, B) of SH coefficient k
 
 
 # ---------------------------------------------------------------------------------------------
@@ -179,8 +181,12 @@ def _build_group(group, images, bands: int, coloured: bool) -> None:
     total = None
     for k in range(count):
         y = -160.0 * k
-        # The coefficient is the product's first (vector) input: one RNA write per coefficient.
+        # The coefficient is the scene's property, the product's first (vector) input.
+        coefficient = _named(nodes, f"Zenith Sky SH Attribute {k}", "ShaderNodeAttribute", (-700.0, y))
+        coefficient.attribute_type = "VIEW_LAYER"
+        coefficient.attribute_name = COEFFICIENT_PROPERTY.format(k)
         product = _named(nodes, COEFFICIENT_NODE.format(k), "ShaderNodeVectorMath", (-450.0, y))
+        links.new(coefficient.outputs["Vector"], product.inputs[0])
         if coloured:  # group k holds coefficient k's transfer for R, G, B
             product.operation = "MULTIPLY"
             links.new(textures[k].outputs["Color"], product.inputs[1])
@@ -235,42 +241,41 @@ def prt_group(images, bands: int, coloured: bool = False):
             and list(group.get("zenith_images", [])) == [image.name for image in images]
             and COEFFICIENT_NODE.format(count - 1) in group.nodes)
     if not same:
-        old = group_coefficients(group)
         _build_group(group, images, bands, coloured)
-        if old is not None:
-            write_coefficients(old, group)
     else:
         for g, image in enumerate(images):
             group.nodes[f"Zenith PRT Image {g}"].image = image
     return group
 
 
-def write_coefficients(coefficients, group=None) -> int:
-    """Write sky SH (K, 3) radiance coefficients into the group's "Zenith Sky SH k" nodes (the first
-    min(K, group's) of them; missing ones are 0). Returns how many the group holds."""
+def write_coefficients(coefficients, group=None, scene=None) -> int:
+    """Write sky SH (K, 3) radiance coefficients into the scene's "zenith_sky_sh_k" properties
+    for the first (group's bands)^2 of them (missing ones are 0) and tag the scene for a
+    redraw. Returns how many the group reads (0 without a group)."""
     group = group or bpy.data.node_groups.get(GROUP_NAME)
     if group is None:
         return 0
+    scene = scene or bpy.context.scene
     c = np.asarray(coefficients, np.float64).reshape(-1, 3)
     count = int(group.get("zenith_bands", 0)) ** 2
     for k in range(count):
-        node = group.nodes.get(COEFFICIENT_NODE.format(k))
-        if node is not None:
-            node.inputs[0].default_value = tuple(float(x) for x in (c[k] if k < len(c) else (0.0, 0.0, 0.0)))
+        scene[COEFFICIENT_PROPERTY.format(k)] = [float(x) for x in (c[k] if k < len(c) else (0.0, 0.0, 0.0))]
+    scene.update_tag()
     return count
 
 
-def group_coefficients(group=None):
-    """The (K, 3) coefficients the group holds now, or None."""
+def group_coefficients(group=None, scene=None):
+    """The (K, 3) coefficients the group reads now (the scene's properties), or None."""
     group = group or bpy.data.node_groups.get(GROUP_NAME)
     if group is None or "zenith_bands" not in group:
         return None
+    scene = scene or bpy.context.scene
     count = int(group["zenith_bands"]) ** 2
     out = np.zeros((count, 3))
     for k in range(count):
-        node = group.nodes.get(COEFFICIENT_NODE.format(k))
-        if node is not None:
-            out[k] = tuple(node.inputs[0].default_value)
+        value = scene.get(COEFFICIENT_PROPERTY.format(k))
+        if value is not None:
+            out[k] = tuple(value)
     return out
 
 
@@ -366,6 +371,10 @@ def clear_prt(scene=None) -> None:
         for key in (SKY_KEY, FIT_KEY, FIT_KEY_KEY):
             if key in scene:
                 del scene[key]
+        k = 0
+        while COEFFICIENT_PROPERTY.format(k) in scene:
+            del scene[COEFFICIENT_PROPERTY.format(k)]
+            k += 1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -648,7 +657,7 @@ def update_sky_time(scene, spec: sky_model.SkySpec | None = None, cache_dir: str
         spec = spec.at_time(hours)
     fit = sky_fit(scene, spec, cache_dir)
     coefficients = fit.for_spec(spec)
-    write_coefficients(coefficients)
+    write_coefficients(coefficients, scene=scene)
     if spec.sun_light and spec.prt:  # a static bake's sun stays where it was baked
         ob, _ = sun_object(scene)
         if ob is not None:

@@ -258,3 +258,40 @@ def test_the_time_of_day_moves_the_driven_sun_and_update_sky_relights_without_a_
     sky.bands = 5
     with pytest.raises(RuntimeError, match="re-bake"):
         bpy.ops.zenith.update_sky()
+
+
+def test_eevee_and_cycles_renders_follow_the_time_of_day(zenith, empty_scene, tmp_path):
+    """Both engines read the sky SH from the scene's properties: an open floor of albedo rho
+    baked relightable renders rho E(up)/pi at each time, E from the group's coefficients."""
+    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.kernels import sh, skylight as sky_model
+
+    rho = 0.5
+    _open_floor(size=20.0, albedo=rho)
+    spec = sky_model.SkySpec.from_time(48.85, 2.35, "2024-06-21 10:00", 2.0, kind="cie", cie_type=12,
+                                       table_sizes="draft", prt=True)
+    BakeJob(bpy.context, "draft", str(tmp_path), sky=spec).run_blocking()
+    scene = empty_scene
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(camera)
+    camera.location = (0.0, 0.0, 3.0)
+    scene.camera = camera
+    scene.render.resolution_x = scene.render.resolution_y = 16
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.exposure = 0.0
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.cycles.samples = 4
+    # Headless Eevee here takes ~40 s for every render after its first (any shader), so it
+    # renders once, at a time other than the baked one.
+    for engine, times in (("BLENDER_EEVEE", (15.0,)), ("CYCLES", (8.0, 15.0))):
+        scene.render.engine = engine
+        for hours in times:
+            scene.zenith.time_of_day = hours
+            expected = rho * sh.irradiance(skylight.group_coefficients(), np.array([[0.0, 0.0, 1.0]]))[0] / np.pi
+            scene.render.filepath = str(tmp_path / f"{engine}_{hours}.exr")
+            bpy.ops.render.render(write_still=True)
+            pixel = writeback.read_exr(scene.render.filepath)[8, 8, :3]
+            print(f"{engine} at {hours} h: rendered / expected {pixel / expected}")
+            np.testing.assert_allclose(pixel, expected, rtol=0.02)
