@@ -23,7 +23,8 @@
    fit, and by direct projection) against a direct numerical integral of the sky radiance.
 3. Relight per frame in Blender: a PRT bake of --materials planes (one material each), the
    Time of Day animated, scene.frame_set over --frames frames with the add-on's frame handler
-   (addon/skylight.update_sky_time writes the "Zenith Sky PRT" group) against the same frames
+   (addon/skylight.update_sky_time writes the scene properties the "Zenith Sky PRT" group reads)
+   against the same frames
    with the handler removed; and update_sky_time called directly.
 
    Headless: no viewport draws, so what a GPU spends on the changed uniforms is not in it.
