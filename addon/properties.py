@@ -48,7 +48,7 @@ def _time_changed(self, context):
     from . import skylight
 
     if skylight.load_spec(context.scene) is not None:
-        skylight.update_sky_time(context.scene)
+        skylight.update_sky_time(context.scene, world=True)
 
 
 # The Sky panel's atmosphere parameters: (property, AtmosphereParameters field, factor) with

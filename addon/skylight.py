@@ -367,6 +367,9 @@ def clear_prt(scene=None) -> None:
     while (image := bpy.data.images.get(f"{IMAGE_PREFIX}{g}")) is not None:
         bpy.data.images.remove(image)
         g += 1
+    live = bpy.data.images.get(LIVE_WORLD_IMAGE)
+    if live is not None:
+        bpy.data.images.remove(live)
     if scene is not None:
         for key in (SKY_KEY, FIT_KEY, FIT_KEY_KEY):
             if key in scene:
@@ -644,11 +647,14 @@ def _default_cache_dir() -> str:
     return os.path.join(tempfile.gettempdir(), "zenith", "atmosphere")
 
 
-def update_sky_time(scene, spec: sky_model.SkySpec | None = None, cache_dir: str | None = None):
+def update_sky_time(scene, spec: sky_model.SkySpec | None = None, cache_dir: str | None = None,
+                    world: bool = False):
     """Relight the PRT sky for the scene's time of day: spec (default: the scene's) moved to
     `time_of_day(scene)` when it has a place and date, its fitted SH (one polynomial
-    evaluation and a rotation about z) written into the "Zenith Sky PRT" group.
-    Returns (spec used, coefficients (K, 3)), or None without a sky."""
+    evaluation and a rotation about z) written into the scene properties the "Zenith Sky
+    PRT" group reads; a driven sun follows. world: the Zenith World follows too
+    (`follow_world`, ~70 ms for the atmosphere). Returns (spec used, coefficients (K, 3)),
+    or None without a sky."""
     spec = spec or load_spec(scene)
     if spec is None:
         return None
@@ -662,15 +668,56 @@ def update_sky_time(scene, spec: sky_model.SkySpec | None = None, cache_dir: str
         ob, _ = sun_object(scene)
         if ob is not None:
             drive_sun(ob, spec, fit.sun_irradiance(spec.sun_elevation_deg, spec.strength), cache_dir)
+    if world and spec.prt:
+        follow_world(scene, spec, cache_dir)
     return spec, coefficients
+
+
+LIVE_WORLD_IMAGE = "Zenith Sky Live"
+LIVE_WORLD_WIDTH = 256
+
+
+def follow_world(scene, spec, cache_dir: str | None = None, width: int = LIVE_WORLD_WIDTH) -> bool:
+    """Show spec's sky in the Zenith World as an in-memory image "Zenith Sky Live" of `width`
+    x width / 2 (the baked EXR stays on disk; Update Sky or a bake put a full-size one back).
+    Only when the scene's World is Zenith's. Returns whether it changed the World."""
+    from . import sky
+
+    world = scene.world
+    if world is None or world.name != sky.WORLD_NAME or world.node_tree is None:
+        return False
+    texture = next((n for n in world.node_tree.nodes
+                    if n.bl_idname == "ShaderNodeTexEnvironment" and n.label == sky.NODE_LABEL), None)
+    if texture is None:
+        return False
+    pixels = sky_world_image(spec, width, cache_dir)
+    height = pixels.shape[0]
+    image = bpy.data.images.get(LIVE_WORLD_IMAGE)
+    if image is None or tuple(image.size) != (width, height):
+        if image is not None:
+            bpy.data.images.remove(image)
+        image = bpy.data.images.new(LIVE_WORLD_IMAGE, width, height, float_buffer=True, alpha=False)
+        try:
+            image.colorspace_settings.name = "Linear Rec.709"
+        except TypeError:  # Blender before 4.0
+            image.colorspace_settings.name = "Linear"
+    rgba = np.ones((height, width, 4), np.float32)
+    rgba[..., :3] = pixels  # rows from the bottom, as Blender stores them
+    image.pixels.foreach_set(rgba.ravel())
+    image.update()
+    texture.image = image
+    return True
 
 
 @bpy.app.handlers.persistent
 def _on_frame_change(scene, *args):
     if SKY_KEY not in scene or bpy.data.node_groups.get(GROUP_NAME) is None:
         return
+    screen = getattr(bpy.context, "screen", None)
+    playing = bool(getattr(screen, "is_animation_playing", False))
     try:
-        update_sky_time(scene)
+        # Renders and scrubbing move the World too; viewport playback only the PRT and the sun.
+        update_sky_time(scene, world=not playing)
     except BakeError as error:  # a bad stored spec must not break playback
         print(f"zenith: sky not updated: {error}", file=sys.stderr)
 

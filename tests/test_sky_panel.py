@@ -295,3 +295,30 @@ def test_eevee_and_cycles_renders_follow_the_time_of_day(zenith, empty_scene, tm
             pixel = writeback.read_exr(scene.render.filepath)[8, 8, :3]
             print(f"{engine} at {hours} h: rendered / expected {pixel / expected}")
             np.testing.assert_allclose(pixel, expected, rtol=0.02)
+
+
+def test_the_world_follows_the_time_of_day_of_a_relightable_bake(zenith, empty_scene, tmp_path):
+    """After a PRT bake, changing the Time of Day puts that time's sky into the World (a live
+    256 x 128 image): its SH projection is the sky light the materials get at that time."""
+    from bl_ext.user_default.zenith.addon import sky, skylight
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import skylight as sky_model
+
+    _open_floor()
+    spec = sky_model.SkySpec.from_time(48.85, 2.35, "2024-06-21 10:00", 2.0, kind="atmosphere",
+                                       table_sizes="draft", prt=True)
+    BakeJob(bpy.context, "draft", str(tmp_path), sky=spec).run_blocking()
+    texture = next(n for n in empty_scene.world.node_tree.nodes if n.bl_idname == "ShaderNodeTexEnvironment")
+    assert texture.image.name == sky.IMAGE_NAME  # the baked EXR
+    empty_scene.zenith.time_of_day = 18.5
+    image = texture.image
+    assert image.name == skylight.LIVE_WORLD_IMAGE and tuple(image.size) == (256, 128)
+    pixels = np.empty(256 * 128 * 4, np.float32)
+    image.pixels.foreach_get(pixels)
+    world_sh = sky.project_sky_image(pixels.reshape(128, 256, 4)[..., :3], bands=3)
+    group_sh = skylight.group_coefficients()
+    error = np.linalg.norm(world_sh - group_sh) / np.linalg.norm(group_sh)
+    print(f"World at 18:30 against the materials' sky SH: relative error {error:.4f}")
+    assert error < 0.02
+    assert bpy.ops.zenith.update_sky() == {"FINISHED"}  # back to a full-size image on disk
+    assert texture.image.name == sky.IMAGE_NAME
