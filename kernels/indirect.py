@@ -80,7 +80,7 @@ def _unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 def indirect_light(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle,
-                   settings_dict, rng, progress=None, cancelled=None):
+                   settings_dict, rng, progress=None, cancelled=None, sky=None):
     """Indirect E / pi at texels, (N, 3) float32, and stats.
 
     points: (N, 3) world, metres.  normals: (N, 3) unit shading normals.
@@ -88,6 +88,9 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     the geometric normal, then to +Z.  lights: LightSnapshot list; emitters: EmitterSet or
     None.  albedo_per_triangle: (T, 3) diffuse albedo of ``tracer``'s triangles, in its order.
     settings_dict: ``resolve_settings`` keys (preset, bounces, photons, ...).
+    sky: the sky as a photon source (kernels.skylight.SkyPhotonSource) or None.  Its first
+    bounce reaches the texels through the sky pass's interreflected transfer, so its photons
+    are stored from their first reflection on: the gather adds the sky's bounces 2..N.
     Returns None if ``cancelled()`` turns true.  stats["phase_seconds"] uses the 2009 talk's
     phase names; stats also counts photons, cut nodes, clusters and rays.
     """
@@ -111,7 +114,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     result = np.zeros((n, 3), np.float32)
     active = [l for l in lights if np.max(l.power) > 0]
     has_emitters = emitters is not None and len(emitters) > 0 and emitters.power > 0
-    if bounces <= 0 or n == 0 or len(tracer.triangles) == 0 or not (active or has_emitters):
+    has_sky = sky is not None and np.max(sky.power) > 0
+    if bounces <= 0 or n == 0 or len(tracer.triangles) == 0 or not (active or has_emitters or has_sky):
         return result, stats
 
     exact_direct = s["direct_at_hits"] == "exact"
@@ -123,16 +127,19 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     cut = None
     lights_emit = bool(active) and bounces - 1 >= first
     emitters_emit = has_emitters and bounces - 1 >= emitter_first
-    if lights_emit or emitters_emit:
+    sky_emit = has_sky and bounces >= 2
+    if lights_emit or emitters_emit or sky_emit:
         clock = time.perf_counter()
         lo = tracer.vertices.min(axis=0).astype(np.float64)
         hi = tracer.vertices.max(axis=0).astype(np.float64)
-        sources = active if lights_emit else []
+        sources = (active if lights_emit else []) + ([sky] if sky_emit else [])
         emission = photons.emit_photons(sources, emitters if emitters_emit else None, int(s["photons"]), rng,
                                         (lo, hi), tracer=tracer, probes=int(s["probes"]))
         store_from = np.full(len(emission.origins), first)
         if emitters_emit:
             store_from[emission.source == len(emission.sources) - 1] = emitter_first
+        if sky_emit:
+            store_from[emission.source == next(i for i, x in enumerate(emission.sources) if x is sky)] = 1
         photon_map = photons.trace_photons(tracer, emission.origins, emission.directions, emission.flux, albedo,
                                            bounces - 1, rng, store_from=store_from)
         seconds["photon tracing"] += time.perf_counter() - clock

@@ -228,11 +228,16 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
 
         phases.begin("indirect")
         albedo = np.concatenate([m.albedo[usable[id(m)]] for m in casters]).astype(np.float32)
+        sky_photons = None
+        if sky is not None and not sky.prt and settings.bounces >= 2:  # the sky's bounces 2..N
+            from .skylight import SkyPhotonSource
+
+            sky_photons = SkyPhotonSource(sky, cache_dir=cache_dir)
         out = indirect.indirect_light(tracer, points, normals, geo, active_lights, emitters, albedo,
                                       dict(preset=settings.indirect, bounces=settings.bounces,
                                            photons=settings.photons, cut_threshold=settings.cut_threshold,
                                            clusters=settings.clusters, gather_rays=settings.gather_rays), rng,
-                                      progress=phases.report, cancelled=cancelled)
+                                      progress=phases.report, cancelled=cancelled, sky=sky_photons)
         if out is None:
             raise Cancelled()
         extra, indirect_stats = out

@@ -106,7 +106,10 @@ def bounding_sphere(scene_bounds):
 
 
 def source_flux(source, scene_bounds) -> np.ndarray:
-    """Flux (3,) W that one light or an EmitterSet sends out, in Cycles' units."""
+    """Flux (3,) W that one light or an EmitterSet sends out, in Cycles' units.  A source with
+    its own ``photon_flux`` / ``sample_photons`` (the sky, kernels/skylight.py) answers itself."""
+    if hasattr(source, "photon_flux"):
+        return np.asarray(source.photon_flux(scene_bounds), np.float64)
     if isinstance(source, direct.EmitterSet):
         return 2 * np.pi * (source.radiance * source.area[:, None]).sum(axis=0)
     light = source
@@ -123,6 +126,8 @@ def source_flux(source, scene_bounds) -> np.ndarray:
 
 def sample_source(source, n: int, rng, scene_bounds):
     """n photons of one source: origins (n, 3), unit directions (n, 3), flux (n, 3) W each."""
+    if hasattr(source, "sample_photons"):
+        return source.sample_photons(n, rng, scene_bounds)
     u = rng.random((n, 2))
     total = source_flux(source, scene_bounds)
     lo, hi = (np.asarray(b, np.float64) for b in scene_bounds)

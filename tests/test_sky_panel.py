@@ -322,3 +322,49 @@ def test_the_world_follows_the_time_of_day_of_a_relightable_bake(zenith, empty_s
     assert error < 0.02
     assert bpy.ops.zenith.update_sky() == {"FINISHED"}  # back to a full-size image on disk
     assert texture.image.name == sky.IMAGE_NAME
+
+
+def test_sky_light_through_the_hole_of_an_integrating_sphere_bounces_as_the_closed_form(zenith, empty_scene,
+                                                                                       tmp_path):
+    """A hollow sphere (radius R, albedo rho) with a cap of half-angle a cut away, under a uniform
+    sky of radiance L: the hole lets in P = pi L A_h (A_h its flat area). Light reflected
+    anywhere inside a sphere lights every point of it alike, E = reflected flux / (4 pi R^2),
+    and a fraction f = (1 - cos a) / 2 of it leaves by the hole, so with N bounces the light
+    past the direct sky is E / pi = rho L A_h / (4 pi R^2) sum_{k<N} (rho (1 - f))^k.
+    Bounce 1 comes from the sky's interreflected transfer, bounces 2..N from sky photons."""
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import skylight as sky_model
+
+    rho, radiance, rings, segments, cut_rings = 0.5, 1.0, 32, 64, 4
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=segments, ring_count=rings, radius=1.0)
+    sphere = bpy.context.object
+    mesh = sphere.data
+    import bmesh
+
+    bm = bmesh.new()
+    bm.from_mesh(mesh)
+    alpha = math.pi * cut_rings / rings  # 22.5 degrees: the cut follows a ring of vertices
+    bmesh.ops.delete(bm, geom=[f for f in bm.faces if f.calc_center_median().z > math.cos(alpha)], context="FACES")
+    bmesh.ops.reverse_faces(bm, faces=bm.faces[:])  # normals inward
+    bm.to_mesh(mesh)
+    bm.free()
+    sphere.data.materials.append(diffuse_material("Inside", (rho,) * 3))
+    empty_scene.zenith.texel_density = 16.0
+    r_hole = math.sin(alpha)
+    hole_area = 0.5 * segments * r_hole ** 2 * math.sin(2 * math.pi / segments)  # the flat 64-gon
+    f = (1 - math.cos(alpha)) / 2
+    spec = sky_model.SkySpec(kind="uniform", strength=radiance)
+    means = {}
+    # About 1% of the sky's photons find the hole: 1M photons (measured 0.94 of the closed
+    # form at 100k, 0.96 at 300k, 0.997 at 1M, 0.98 at 3M for 3 bounces).
+    photons = 1_000_000
+    for bounces in (0, 1, 3):
+        job = BakeJob(bpy.context, "preview", str(tmp_path / str(bounces)), bounces=bounces, sky=spec,
+                      overrides=dict(photons=photons))
+        job.run_blocking()
+        means[bounces] = float(np.mean([p[c].mean() for p, c in zip(job.result.pages, job.result.coverage)]))
+    for bounces in (1, 3):
+        expected = rho * radiance * hole_area / (4 * math.pi) * sum((rho * (1 - f)) ** k for k in range(bounces))
+        got = means[bounces] - means[0]
+        print(f"integrating sphere, {bounces} bounce(s): {got:.5f} against {expected:.5f} ({got / expected:.4f})")
+        assert got == pytest.approx(expected, rel=0.01 if bounces == 1 else 0.05)
