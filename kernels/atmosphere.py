@@ -30,16 +30,25 @@ What this implementation does differently from the reference, and why:
 - line integrals use Gauss-Legendre nodes, not the trapezoid: the reference's 50-sample
   trapezoid overestimates a ground viewer's Mie light by ~5%; here single scattering is
   within 0.2% of a brute-force integral on 'preview' tables, 1.6% on 'draft';
-- the scattering density uses a direction rule centred on the sun (nodes crowd where the
-  Mie lobe is), every phase row renormalised to integrate to exactly 1, and lobes sharper
-  than g = 0.9 delta-M truncated in orders >= 2 only, so g -> 1 neither creates nor loses
-  energy (ground sky irradiance changes by under 1% from g = 0.8 to 0.999);
-- the ground irradiance integrates the sky on its own horizon-aligned rule (Gauss-Legendre
-  in mu over [0, 1]), not on the sun-centred density rule, whose sparse outer rings straddle
-  the horizon when the sun is high (that made the table disagree with the integral of
-  sky_radiance by 7-8% on 'draft' tables with the sun overhead; now under 0.1% there and 0.4%
-  at any mu_s node); single scattering's phase terms are renormalised on that rule
-  (_hemisphere_phase_integral), so a sharp Mie lobe keeps its irradiance;
+- the scattering density integrates incident light on a rule about the local vertical, like
+  the reference's uniform theta x phi, but Gauss-Legendre in mu on each side of the horizon,
+  where the incident light jumps from sky to ground (`_zenith_quadrature`). A rule centred on
+  the sun, used before, cut the horizon through its sparse outer rings with the sun high and
+  converged slowly (sky at sun 90 deg, 'preview' tables: 4.1% off on 16 x 32 nodes, 0.9% on
+  48 x 96, against 64 x 128); this rule is within 0.1% there on 16 x 32 and 0.6% at any sun
+  elevation, and the two rules' 64 x 128 results agree to 0.2%. Every phase row is
+  renormalised to integrate to exactly 1 on the rule, and lobes sharper than g = 0.9 delta-M
+  truncated in orders >= 2 only, so g -> 1 neither creates nor loses energy (ground sky
+  irradiance changes by under 1% from g = 0.8 to 0.999);
+- the ground irradiance integrates the sky on its own rule for the upper hemisphere
+  (Gauss-Legendre in mu over [0, 1], mirror-symmetric in azimuth, `_hemisphere_quadrature`),
+  so the table equals the integral of sky_radiance (on 'draft' tables under 0.1% with the
+  sun overhead, 0.4% at any mu_s node); single scattering's phase terms are renormalised on
+  that rule (_hemisphere_phase_integral), so a sharp Mie lobe keeps its irradiance;
+- lookups interpolate geometrically in mu_s where both nodes are below the horizon
+  (`_geometric_lerp`: the sky falls by six orders of magnitude there), linearly elsewhere;
+  twilight ground irradiance on 'draft' and 'preview' tables was up to 2.7x too high between
+  nodes, now within 15% (against a 128-node mu_s axis);
 - the density is tabulated on its own uniform-mu grid and computed for all outgoing
   directions at once as a matrix product (a loop over mu_s only).
 
@@ -58,7 +67,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-ALGORITHM_VERSION = 3  # bump when the tables change meaning, to invalidate caches
+ALGORITHM_VERSION = 4  # bump when the tables change meaning, to invalidate caches
 WAVELENGTHS_NM = (680.0, 550.0, 440.0)
 
 
@@ -318,9 +327,49 @@ def _axis(x, n: int):
     return i0, f - i0
 
 
-def _interpolate(table: np.ndarray, axes) -> np.ndarray:
+GEOMETRIC_FLOOR = 1e-6
+
+
+def twilight_intervals(mapping: "_Mapping", n: int) -> np.ndarray:
+    """(n - 1,) bool: the mu_s intervals of an n-node axis that lie wholly below the horizon
+    (upper node mu_s <= 0), which lookups interpolate geometrically (`_geometric_lerp`)."""
+    return mapping.mu_s_of_x(np.linspace(0.0, 1.0, n))[1:] <= 0.0
+
+
+def _geometric_lerp(a, b, t):
+    """(a + f)^(1-t) (b + f)^t - f with f = GEOMETRIC_FLOOR max(a, b) (a, b >= 0, t broadcast
+    to them): geometric interpolation, continuous where one value is 0 and never outside
+    [min, max]. In twilight the sky falls ~10x per mu_s node of a 16-node axis (6 orders of
+    magnitude from the horizon to mu_s_min), where a linear lerp overestimates by up to
+    (1 + 10) / (2 sqrt(10)) = 1.7x. Above the horizon a linear lerp is better (measured on
+    'draft' tables with geometric lookups there too: ground irradiance from 0 to 1 deg 1.6% ->
+    4% off, sky at sun 2 deg 2.2% -> 5.4%)."""
+    a, b = np.maximum(a, 0.0), np.maximum(b, 0.0)
+    low, high = np.minimum(a, b), np.maximum(a, b)
+    f = GEOMETRIC_FLOOR * np.maximum(high, 1e-30)
+    return np.clip(np.exp((1.0 - t) * np.log(a + f) + t * np.log(b + f)) - f, low, high)  # clip: rounding
+
+
+def _lerp_or_geometric(a, b, t, geometric):
+    """Linear lerp of a, b (..., C) at t (...), geometric (`_geometric_lerp`) where geometric (...)."""
+    t = np.asarray(t)[..., None]
+    linear = a + (b - a) * t
+    if not np.any(geometric):
+        return linear
+    return np.where(np.asarray(geometric)[..., None], _geometric_lerp(a, b, t), linear)
+
+
+def _interpolate(table: np.ndarray, axes, twilight=None) -> np.ndarray:
     """Multilinear lookup in table (n_0, ..., n_k-1, C). axes[k] is (i0, t) to interpolate or
-    an integer array (exact node). All broadcast together; returns (..., C) float64."""
+    an integer array (exact node). All broadcast together; returns (..., C) float64.
+    twilight: (axis, intervals) to interpolate that axis geometrically on the intervals
+    (bool per node interval, `twilight_intervals`) and linearly elsewhere (values >= 0)."""
+    if twilight is not None and isinstance(axes[twilight[0]], tuple):
+        k, intervals = twilight
+        i0, t = axes[k]
+        lower, upper = list(axes), list(axes)
+        lower[k], upper[k] = i0, i0 + 1
+        return _lerp_or_geometric(_interpolate(table, lower), _interpolate(table, upper), t, intervals[i0])
     shape = table.shape[:-1]
     flat = table.reshape(-1, table.shape[-1])
     strides = [int(np.prod(shape[k + 1:])) for k in range(len(shape))]
@@ -343,15 +392,17 @@ def _interpolate(table: np.ndarray, axes) -> np.ndarray:
     return out
 
 
-def _lerp_rows(rows: np.ndarray, row_index, i0, t) -> np.ndarray:
+def _lerp_rows(rows: np.ndarray, row_index, i0, t, intervals=None) -> np.ndarray:
     """rows (R, n, C) viewed flat; linear lookup at node i0 + t of row row_index (all
-    broadcast together): returns (..., C). Flat np.take is much faster than fancy indexing
-    with several broadcast index arrays."""
+    broadcast together), geometric on `intervals` (bool per node interval, optional): returns
+    (..., C). Flat np.take is much faster than fancy indexing with several broadcast index arrays."""
     n, c = rows.shape[-2], rows.shape[-1]
     flat = rows.reshape(-1, c)
     lo = np.asarray(row_index) * n + i0
     a = np.take(flat, lo, axis=0)
     b = np.take(flat, lo + 1, axis=0)
+    if intervals is not None:
+        return _lerp_or_geometric(a, b, t, intervals[i0])
     return a + (b - a) * t[..., None]
 
 
@@ -394,9 +445,11 @@ class AtmosphereTables:
     order_irradiance: np.ndarray
     order_scattering: np.ndarray | None = None
     mapping: _Mapping = field(init=False, repr=False)
+    twilight: np.ndarray = field(init=False, repr=False)  # mu_s intervals looked up geometrically
 
     def __post_init__(self):
         self.mapping = _Mapping(self.params)
+        self.twilight = twilight_intervals(self.mapping, self.sizes.scattering_mu_s)
 
     # -- lookups (all float64, vectorised) --
 
@@ -440,7 +493,8 @@ class AtmosphereTables:
         """Indirect (sky) irradiance on a horizontal plane at radius r, (..., 3) W/m^2/nm."""
         m = self.mapping
         sr, smus = self.irradiance.shape[:2]
-        return _interpolate(self.irradiance, [_axis(m.x_r(r), sr), _axis(m.x_mu_s(mu_s), smus)])
+        return _interpolate(self.irradiance, [_axis(m.x_r(r), sr), _axis(m.x_mu_s(mu_s), smus)],
+                            (1, self.twilight))
 
     # -- caching --
 
@@ -504,27 +558,12 @@ def _ray_quadrature(n: int):
     return 0.5 * (t + 1.0), 0.5 * w
 
 
-def _sun_quadrature(n_theta: int, n_phi: int):
-    """Directions around a pole at +z with theta = pi t^2 (t Gauss-Legendre on [0, 1]) x
-    n_phi uniform azimuths: nodes crowd near the pole, where the sun's Mie lobe is.
-    Returns local dirs (n_theta * n_phi, 3), cos(theta) (n,), weights (n,) in sr (sum 4 pi)."""
-    t, wt = np.polynomial.legendre.leggauss(n_theta)
-    t, wt = 0.5 * (t + 1.0), 0.5 * wt
-    theta = np.pi * t * t
-    w_theta = np.sin(theta) * 2.0 * np.pi * t * wt
-    phi = (np.arange(n_phi) + 0.5) * (2.0 * np.pi / n_phi)
-    th, ph = np.meshgrid(theta, phi, indexing="ij")
-    dirs = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1).reshape(-1, 3)
-    weights = np.repeat(w_theta * (2.0 * np.pi / n_phi), n_phi)
-    return dirs, dirs[:, 2].copy(), weights
-
-
 def _hemisphere_quadrature(n_mu: int, n_phi: int):
     """Upper hemisphere in the horizon's frame for E = integral of L mu dw: mu Gauss-Legendre on
     [0, 1] (n_mu nodes) x n_phi // 2 mid-point azimuths on [0, pi], azimuth measured from the
     sun's vertical plane, each node counted twice (the sky is mirror-symmetric about that plane).
     Returns cos(view zenith) mu (N,), cos(azimuth) (N,) and cosine weights mu dw (N,), sr,
-    summing to exactly pi. Unlike the sun-centred rule, the horizon (where mu max(0, .) has its
+    summing to exactly pi. Unlike a rule centred on the sun, the horizon (where mu max(0, .) has its
     kink and the sky its brightest band) is the rule's edge, not a cut through its cells."""
     t, w = np.polynomial.legendre.leggauss(n_mu)
     mu, w_mu = 0.5 * (t + 1.0), 0.5 * w
@@ -533,6 +572,27 @@ def _hemisphere_quadrature(n_mu: int, n_phi: int):
     m, p = np.meshgrid(mu, phi, indexing="ij")
     weights = np.repeat(w_mu * mu * (2.0 * np.pi / count), count)
     return m.reshape(-1), np.cos(p).reshape(-1), weights
+
+
+def _zenith_quadrature(n_mu: int, n_phi: int):
+    """Directions about the local vertical for the scattering density (ComputeScatteringDensity
+    integrates the whole sphere of incident light): mu Gauss-Legendre on [-1, 0] and on [0, 1]
+    (n_mu // 2 nodes each) x n_phi mid-point azimuths on [0, 2 pi), azimuth from the sun's
+    vertical plane. Returns dirs (N, 3) (z up, the sun in the x-z plane) and weights dw (N,),
+    sr, summing to 4 pi. The reference's rule (theta = (l + 1/2) pi / 16 x 32 azimuths) also
+    puts the horizon on a cell edge; Gauss-Legendre in mu converges faster on each side of the
+    jump from sky to ground light there. Above the ground the horizon dips below mu = 0 (to
+    mu = -0.14 at the top), inside the lower half's first cell; measured, the rule still
+    converges (see the module docstring), so it stays one rule for every r."""
+    t, w = np.polynomial.legendre.leggauss(max(n_mu // 2, 1))
+    t, w = 0.5 * (t + 1.0), 0.5 * w
+    mu = np.concatenate([t - 1.0, t])
+    w_mu = np.concatenate([w, w])
+    phi = (np.arange(n_phi) + 0.5) * (2.0 * np.pi / n_phi)
+    m, p = np.meshgrid(mu, phi, indexing="ij")
+    s = np.sqrt(np.maximum(1.0 - m * m, 0.0))
+    dirs = np.stack([s * np.cos(p), s * np.sin(p), m], axis=-1).reshape(-1, 3)
+    return dirs, np.repeat(w_mu * (2.0 * np.pi / n_phi), n_phi)
 
 
 def _hemisphere_phase_integral(phase, mu_s: float) -> float:
@@ -577,6 +637,7 @@ class _Precomputation:
         self.mu = np.stack([mu_g, mu_t], axis=1)  # (Sr, 2, Sh)
         self.ray_length = np.stack([d_g, d_t], axis=1)
         self.mu_s = m.mu_s_of_x(np.linspace(0.0, 1.0, s.scattering_mu_s))
+        self.twilight = twilight_intervals(m, s.scattering_mu_s)
         self.nu = np.linspace(-1.0, 1.0, s.scattering_nu)
         self.mu_j = np.linspace(-1.0, 1.0, s.scattering_mu)  # density table's uniform mu grid
         self.tables = None  # AtmosphereTables, filled as the run goes
@@ -674,23 +735,26 @@ class _Precomputation:
 
     # -- multiple scattering --
 
+    def density_directions(self):
+        """The density's incident directions: world dirs (Smus, Nin, 3) (z the local vertical,
+        the sun at (sin_s, 0, mu_s)), their cosine to the sun nu (Smus, Nin), weights (Nin,) sr."""
+        dirs, w = _zenith_quadrature(self.s.direction_theta, self.s.direction_phi)
+        sin_s = np.sqrt(np.maximum(1.0 - self.mu_s ** 2, 0.0))
+        sun = np.stack([sin_s, np.zeros_like(sin_s), self.mu_s], axis=-1)
+        return np.broadcast_to(dirs, (len(self.mu_s),) + dirs.shape), np.clip(sun @ dirs.T, -1.0, 1.0), w
+
     def incident_field(self, radiance_lookup, ground_irradiance):
-        """Incident radiance at every (r node, mu_s node) over the sun-centred quadrature.
+        """Incident radiance at every (r node, mu_s node) over `density_directions`.
 
         Returns sky part (Sr, Smus, Nin, 3), ground-reflected part (same), world dirs
         (Smus, Nin, 3), weights (Nin,). radiance_lookup(r, mu, mu_s, nu, ground) -> (..., 3);
         ground_irradiance(mu_s at the ground point) -> (..., 3)."""
-        s, m = self.s, self.m
-        local, cos_t, w = _sun_quadrature(s.direction_theta, s.direction_phi)
-        sin_s = np.sqrt(np.maximum(1.0 - self.mu_s ** 2, 0.0))
-        # Rotate the pole onto the sun (sin_s, 0, mu_s): R_y(theta_s).
-        dirs = np.stack([self.mu_s[:, None] * local[None, :, 0] + sin_s[:, None] * local[None, :, 2],
-                         np.broadcast_to(local[None, :, 1], (len(self.mu_s), len(w))),
-                         -sin_s[:, None] * local[None, :, 0] + self.mu_s[:, None] * local[None, :, 2]], axis=-1)
+        m = self.m
+        dirs, cos_t, w = self.density_directions()
         r = self.r[:, None, None]
         mu_i = np.clip(dirs[None, :, :, 2], -1.0, 1.0)
         mu_s = self.mu_s[None, :, None]
-        nu1 = cos_t[None, None, :]
+        nu1 = cos_t[None, :, :]
         shape = (len(self.r), len(self.mu_s), len(w))
         ground = ray_hits_ground(r, mu_i, m.rb)
         sky = radiance_lookup(np.broadcast_to(r, shape), np.broadcast_to(mu_i, shape),
@@ -709,9 +773,9 @@ class _Precomputation:
         `_hemisphere_quadrature`. radiance_lookup as in incident_field; upward rays never meet
         the ground, so no reflected light enters.
 
-        The sun-centred rule of the density cannot do this integral: with the sun high its
-        sparse outer rings straddle the horizon (measured on 'draft' tables, sun at the zenith:
-        +8% red, and -2% at 32 x 64 nodes); this rule is within 0.2% at 12 x 24 nodes."""
+        A rule centred on the sun cannot do this integral: with the sun high its sparse outer
+        rings straddle the horizon (measured on 'draft' tables, sun at the zenith: +8% red,
+        and -2% at 32 x 64 nodes); this rule is within 0.2% at 12 x 24 nodes."""
         s = self.s
         mu, cos_phi, w = _hemisphere_quadrature(s.direction_theta, s.direction_phi)
         mu_s = self.mu_s[:, None]
@@ -805,7 +869,8 @@ class _Precomputation:
             i_s, t_s = _axis(m.x_mu_s(mu_s_d).transpose(0, 1, 4, 3, 2), smus)
             a, b, k, dd = slab.shape[:4]
             row = np.arange(a * b * k * dd).reshape(a, b, k, dd)[..., None]
-            j = _lerp_rows(slab.reshape(a * b * k * dd, smus, 3), row, i_s, t_s.astype(np.float32))
+            j = _lerp_rows(slab.reshape(a * b * k * dd, smus, 3), row, i_s, t_s.astype(np.float32),
+                           self.twilight)
             out[i] = np.einsum("abkdcx,abkx->abcdx", j, t_view * dx[..., None], dtype=np.float64)
         return out
 
@@ -820,12 +885,12 @@ class _Precomputation:
         tables = self.tables
         g = p.mie_g
 
-        # The incident field is only ever sampled on the sun-centred rule, where nu = cos(theta'):
-        # dividing the phase functions by their sums over that rule gives the incident single
+        # The incident field is only ever sampled on the density's rule: dividing the phase
+        # functions by their sums over that rule (per sun position) gives the incident single
         # scattering exactly its energy, however sharp the Mie lobe (g -> 1).
-        _, cos_t, w_dirs = _sun_quadrature(s.direction_theta, s.direction_phi)
-        scale_r = 1.0 / np.sum(rayleigh_phase(cos_t) * w_dirs)
-        scale_m = 1.0 / np.sum(cornette_shanks_phase(cos_t, g) * w_dirs)
+        _, cos_t, w_dirs = self.density_directions()
+        scale_r = (1.0 / np.sum(rayleigh_phase(cos_t) * w_dirs, axis=1))[:, None]  # (Smus, 1)
+        scale_m = (1.0 / np.sum(cornette_shanks_phase(cos_t, g) * w_dirs, axis=1))[:, None]
 
         def single_radiance(r, mu, mu_s, nu, ground):
             ax = tables.scattering_axes(r, mu, mu_s, nu, ground)
@@ -838,7 +903,7 @@ class _Precomputation:
         def table_irradiance(table):
             def lookup(mu_s_ground):
                 return _interpolate(table, [np.zeros(np.shape(mu_s_ground), np.intp),
-                                            _axis(self.m.x_mu_s(mu_s_ground), smus)])
+                                            _axis(self.m.x_mu_s(mu_s_ground), smus)], (1, self.twilight))
             return lookup
 
         order_radiance = [_single_radiance_mean(self, rayleigh, mie)]
@@ -925,9 +990,10 @@ def sky_radiance(tables: AtmosphereTables, view_pos, view_dirs, sun_dir, return_
     nu = np.clip(dirs @ sun, -1.0, 1.0)
     ground = ray_hits_ground(r, mu, m.rb)
     ax = tables.scattering_axes(r, mu, mu_s, nu, ground)
-    radiance = (_interpolate(tables.rayleigh_single, ax) * rayleigh_phase(nu)[:, None]
-                + _interpolate(tables.mie_single, ax) * cornette_shanks_phase(nu, p.mie_g)[:, None]
-                + _interpolate(tables.multiple, ax))
+    twilight = (3, tables.twilight)  # the mu_s axis
+    radiance = (_interpolate(tables.rayleigh_single, ax, twilight) * rayleigh_phase(nu)[:, None]
+                + _interpolate(tables.mie_single, ax, twilight) * cornette_shanks_phase(nu, p.mie_g)[:, None]
+                + _interpolate(tables.multiple, ax, twilight))
     radiance = np.where(missed[:, None], 0.0, np.maximum(radiance, 0.0))
     if not return_transmittance:
         return radiance

@@ -83,12 +83,14 @@ def test_phase_functions_integrate_to_one_and_have_the_closed_form_mean_cosine(g
 
 @pytest.mark.parametrize("g", [0.8, 0.999])
 def test_density_quadrature_is_renormalised_so_a_sharp_mie_lobe_keeps_its_energy(g):
-    # A fixed direction rule sums a g = 0.999 lobe to ~2 (measured 2.02 on 8 x 16 nodes):
-    # the density step divides each phase row by its sum, so a uniform unit incident field
-    # scatters exactly beta_R rho_R + (1 - f) beta_M rho_M (f: the delta-M forward fraction,
-    # 0 for g <= 0.9), and a unit sky gives irradiance pi.
-    _, cos_t, w = atm._sun_quadrature(8, 16)
-    assert abs(np.sum(atm.cornette_shanks_phase(cos_t, 0.999) * w) - 1.0) > 0.5
+    # A fixed direction rule misses most of a g = 0.999 lobe (measured: 8 x 16 nodes about the
+    # vertical sum it to 0.006 with the sun 30 deg up): the density step divides each phase row
+    # by its sum, so a uniform unit incident field scatters exactly beta_R rho_R + (1 - f)
+    # beta_M rho_M (f: the delta-M forward fraction, 0 for g <= 0.9), and a unit sky gives
+    # irradiance pi.
+    dirs, w = atm._zenith_quadrature(8, 16)
+    assert w.sum() == pytest.approx(4 * np.pi, rel=1e-12)
+    assert abs(np.sum(atm.cornette_shanks_phase(dirs @ sun_direction(30.0, 0.0), 0.999) * w) - 1.0) > 0.5
     g_ms, forward = atm.delta_m_truncation(g)
     assert (g_ms, forward) == (0.8, 0.0) if g == 0.8 else (g_ms == 0.9 and forward > 0.9)
     # The truncated lobe keeps the mean cosine: f + (1 - f) <cos>(g') = <cos>(g).
@@ -103,6 +105,51 @@ def test_density_quadrature_is_renormalised_so_a_sharp_mie_lobe_keeps_its_energy
     expected = rho_r[:, None] * pre.beta_r + (1 - forward) * rho_m[:, None] * pre.beta_m
     np.testing.assert_allclose(J, np.broadcast_to(expected[:, None, None, None, :], J.shape), rtol=1e-12)
     np.testing.assert_allclose(E, np.pi, rtol=1e-12)
+
+
+def test_density_rule_converges_with_the_sun_high():
+    # The density's incident light jumps at the horizon from sky to ground; a rule split there
+    # converges fast wherever the sun is. Max relative change of the ground sky over views from
+    # 0.5 to 89 deg, 12 x 24 against 32 x 64 nodes: measured 0.11% (sun 90), 0.11% (45),
+    # 0.65% (5). The sun-centred rule used before: 10%, 8%, 1.3% (it cut the horizon through
+    # its sparse outer rings).
+    e, a = np.meshgrid([0.5, 2, 5, 10, 20, 45, 70, 89], np.arange(0.0, 360.0, 30.0), indexing="ij")
+    views = sun_direction(e.ravel(), a.ravel())
+    coarse, fine = (atm.precompute(EARTH, dataclasses.replace(TINY, direction_theta=n, direction_phi=2 * n))
+                    for n in (12, 32))
+    for elevation, tolerance in ((90.0, 0.005), (45.0, 0.005), (5.0, 0.015)):
+        sun = sun_direction(elevation, 0.0)
+        np.testing.assert_allclose(atm.sky_radiance(coarse, 0.0, views, sun), atm.sky_radiance(fine, 0.0, views, sun),
+                                   rtol=tolerance, err_msg=f"sun at {elevation:g} deg")
+
+
+def test_geometric_lerp_is_exact_on_exponentials_bounded_and_continuous_at_zero():
+    t = np.linspace(0.0, 1.0, 11)
+    a, b = np.full(11, 1.0), np.full(11, 1e-2)
+    np.testing.assert_allclose(atm._geometric_lerp(a, b, t), 1e-2 ** t, rtol=1e-4)  # up to the 1e-6 floor
+    for lo in (0.0, 1e-12, 1e-8):
+        got = atm._geometric_lerp(np.full(11, lo), np.full(11, 2.0), t)
+        assert np.all(got >= lo) and np.all(got <= 2.0)
+        assert got[-1] == pytest.approx(2.0, rel=1e-14) and got[0] == pytest.approx(lo, rel=1e-12, abs=1e-18)
+    # A node of exactly 0 and one of 1e-12 (relative) give nearly the same curve.
+    np.testing.assert_allclose(atm._geometric_lerp(np.zeros(11), np.ones(11), t),
+                               atm._geometric_lerp(np.full(11, 1e-12), np.ones(11), t), rtol=1e-5, atol=1e-11)
+
+
+def test_twilight_ground_irradiance_between_mu_s_nodes_matches_a_finer_table():
+    # Below the horizon the sky falls ~10x per node of a 16-node mu_s axis: lookups there are
+    # geometric. Against a 64-node axis, at its nodes from -10 to 0 deg: measured 12.8% at
+    # worst (5.2% RMS) on 16 nodes; a linear lerp was 148% (57% RMS).
+    coarse = atm.precompute(EARTH, dataclasses.replace(TINY, scattering_mu_s=16))
+    fine = atm.precompute(EARTH, dataclasses.replace(TINY, scattering_mu_s=64))
+    nodes = np.degrees(np.arcsin(fine.mapping.mu_s_of_x(np.linspace(0.0, 1.0, 64))))
+    suns = sun_direction(nodes[(nodes > -10.0) & (nodes < 0.0)], 0.0)
+    rel = atm.sky_irradiance(coarse, 0.0, suns) / atm.sky_irradiance(fine, 0.0, suns) - 1
+    assert np.max(np.abs(rel)) < 0.2 and np.sqrt(np.mean(rel ** 2)) < 0.08
+    # Above the horizon lookups stay linear (node interval wholly below the horizon only).
+    mu_s = coarse.mapping.mu_s_of_x(np.linspace(0.0, 1.0, 16))
+    np.testing.assert_array_equal(coarse.twilight, mu_s[1:] <= 0.0)
+    assert coarse.twilight[0] and not coarse.twilight[-1]
 
 
 def test_ground_irradiance_is_smooth_in_g_up_to_one():
