@@ -168,8 +168,11 @@ class TableSizes:
 
 
 TABLE_PRESETS: dict[str, TableSizes] = {
-    "draft": TableSizes(32, 64, 8, 32, 16, 8, 12, 24, 20, 64),
-    "preview": TableSizes(64, 128, 16, 64, 16, 8, 16, 32, 32, 128),
+    # 256 mu nodes for transmittance everywhere: the optical depth of rays that graze the
+    # ground from altitude is steep in mu (measured from 50 km: T off by 11% on 64 nodes, 4.8%
+    # on 128, 0.4% on 256); the table is tiny and its cost is in the lookups, not its size.
+    "draft": TableSizes(32, 256, 8, 32, 16, 8, 12, 24, 20, 64),
+    "preview": TableSizes(64, 256, 16, 64, 16, 8, 16, 32, 32, 128),
     "production": TableSizes(),  # the reference's sizes: T 256x64, S 32x128x32x8
 }
 
