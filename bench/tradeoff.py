@@ -1,14 +1,20 @@
 """Speed against accuracy: Zenith's presets and Cycles' bake at 16-1024 samples, one process, same UVs.
 
     .venv/bin/python bench/tradeoff.py [--scenes cornell,window,level] [--bounces 3] [--reference 4096]
+                                       [--reference cornell=16384,window=4096]
 
 Each scene is laid out once by Zenith (its Lightmap UVs), then baked by Zenith
 at draft, preview and production and by Cycles' Diffuse bake (Direct +
-Indirect, Color off, the same bounce limit) at 16, 64, 256 and 1024 samples.
+Indirect, Color off, the same bounce limit, every sample at every texel: no
+adaptive sampling) at 16, 64, 256 and 1024 samples.
 Every result is scored by relative RMSE over texels inside triangles against
-a converged reference: Cycles at --reference samples, cached in
-bench/cache/ so it is made once.  Prints a table, writes
-bench/out/tradeoff.json and docs/tradeoff.png (error against seconds, log-log).
+a converged reference: Cycles at --reference samples (one count, or one per
+scene; every sample at every texel, in two halves with their own seeds, whose
+difference measures the reference's own noise: errors near it are the
+reference's, not the candidate's), cached in bench/cache/ so it is made once.
+Prints a table, writes
+bench/out/tradeoff/tradeoff.json, bench/results/tradeoff.json and
+docs/tradeoff.png (error against seconds, log-log).
 matplotlib is used for the plot only (bench/requirements.txt), never by the add-on.
 """
 
@@ -122,8 +128,13 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--scenes", default="cornell,window,level")
     p.add_argument("--bounces", type=int, default=3)
-    p.add_argument("--reference", type=int, default=4096)
+    p.add_argument("--reference", default="4096", help="samples, or scene=samples,... (others 4096)")
     args = p.parse_args()
+    if "=" in args.reference:
+        references = {k: int(v) for k, v in (item.split("=") for item in args.reference.split(","))}
+    else:
+        references = {}
+    default_reference = 4096 if references else int(args.reference)
     import bpy
     import numpy as np
 
@@ -160,19 +171,35 @@ def main():
                   for o in scene.objects if o.type == "LIGHT"]
         geometry = np.concatenate([np.array([v.co[:] for v in o.data.vertices]).ravel() for o in scene.objects
                                    if o.type == "MESH"])
-        key = hashlib.sha1(f"{name}|{args.bounces}|{args.reference}|{width}x{height}|{bpy.app.version_string}|"
+        reference_samples = references.get(name, default_reference)
+        key = hashlib.sha1(f"{name}|{args.bounces}|{reference_samples}|fixed|{width}x{height}|{bpy.app.version_string}|"
                            f"{lights}".encode() + uv.astype(np.float32).tobytes()
                            + geometry.astype(np.float32).tobytes()).hexdigest()[:16]
-        ref_path = os.path.join(cache, f"{name}_{key}.npy")
+        ref_path = os.path.join(cache, f"{name}_{key}.npz")
         if os.path.exists(ref_path):
-            reference = np.load(ref_path)
+            stored = np.load(ref_path)
+            halves = stored["first"], stored["second"]
         else:
             t = time.perf_counter()
-            reference = cycles_diffuse_bake(objects, "Lightmap", width, height, args.reference,
-                                            direct_only=False, bounces=args.bounces)[..., :3]
-            print(f"{name}: reference at {args.reference} samples took {time.perf_counter() - t:.0f} s",
+            # Every sample at every texel: adaptive sampling (Cycles' default) stops at a noise
+            # threshold of 0.01, so its reference would not converge with samples.  Two halves
+            # with their own seeds measure its noise.
+            scene.cycles.use_adaptive_sampling = False
+            halves = []
+            for seed in (0, 1):
+                scene.cycles.seed = seed
+                halves.append(cycles_diffuse_bake(objects, "Lightmap", width, height, reference_samples // 2,
+                                                  direct_only=False, bounces=args.bounces)[..., :3])
+            scene.cycles.seed = 0
+            print(f"{name}: reference at {reference_samples} samples took {time.perf_counter() - t:.0f} s",
                   flush=True)
-            np.save(ref_path, reference)
+            np.savez_compressed(ref_path, first=halves[0], second=halves[1])
+        reference = 0.5 * (halves[0] + halves[1])
+        # The mean of two halves has half their difference as its noise.
+        reference_noise = float(np.sqrt(np.mean((0.5 * (halves[0] - halves[1])[mask]) ** 2)) / reference[mask].mean())
+        # Fixed sample counts for the timed bakes too: with adaptive sampling Cycles' error stops
+        # falling at its noise threshold (Cornell box: 0.034 at 256 and at 1024 samples).
+        scene.cycles.use_adaptive_sampling = False
         for samples in CYCLES_SAMPLES:
             t = time.perf_counter()
             image = cycles_diffuse_bake(objects, "Lightmap", width, height, samples, direct_only=False,
@@ -182,20 +209,25 @@ def main():
         for (engine, setting), (image, seconds, phases) in results.items():
             a = image[mask]
             rel = float(np.sqrt(np.mean((a - b) ** 2)) / b.mean())
-            # Cycles' bake averages each texel over its footprint, Zenith samples its centre:
-            # at a lamp's or shadow's edge one texel can differ by half its value.  The best
-            # 98% of texels measure convergence without those edges.
+            # Both average a texel over its footprint, but Zenith moves a texel that straddles
+            # a wall's foot out from under it (no light leaks), where Cycles bakes it half
+            # dark.  The best 98% of texels measure convergence without those.
             err = np.abs(a - b).mean(axis=1)
             core = err <= np.quantile(err, 0.98)
             rel98 = float(np.sqrt(np.mean((a[core] - b[core]) ** 2)) / b.mean())
             rows.append(dict(scene=name, engine=engine, setting=setting, seconds=seconds, rel_rmse=rel,
-                             rel_rmse_98=rel98,
+                             rel_rmse_98=rel98, reference_samples=reference_samples,
                              texels=int(mask.sum()), triangles=sum(len(o.data.polygons) for o in objects),
                              phases=phases))
             print(f"{name:8s} {engine:6s} {str(setting):10s} {seconds:8.2f} s  rel RMSE {rel:.4f}  "
                   f"best 98% {rel98:.4f}", flush=True)
-    with open(os.path.join(out, "tradeoff.json"), "w") as f:
-        json.dump(rows, f, indent=2, default=float)
+        for r in rows:
+            if r["scene"] == name:
+                r["reference_noise"] = reference_noise
+        print(f"{name:8s} reference noise (relative RMSE) {reference_noise:.4f}", flush=True)
+    for path in (os.path.join(out, "tradeoff.json"), os.path.join(ROOT, "bench", "results", "tradeoff.json")):
+        with open(path, "w") as f:
+            json.dump(rows, f, indent=1, default=float)
     plot(rows, os.path.join(ROOT, "docs", "tradeoff.png"))
 
 
@@ -239,6 +271,9 @@ def plot(rows, path):
             for r in pts:
                 ax.annotate(str(r["setting"]), (r["seconds"], r["rel_rmse_98"]), fontsize=7,
                             textcoords="offset points", xytext=(4, 4))
+        noise = [r["reference_noise"] for r in rows if r["scene"] == scene and "reference_noise" in r]
+        if noise:
+            ax.axhline(noise[0], color="gray", linestyle=":", linewidth=1, label="reference's own noise")
         ax.set_title(scene)
         ax.set_xlabel("seconds")
         ax.set_ylabel("relative RMSE, best 98% of texels")
