@@ -172,7 +172,9 @@ TABLE_PRESETS: dict[str, TableSizes] = {
     # ground from altitude is steep in mu (measured from 50 km: T off by 11% on 64 nodes, 4.8%
     # on 128, 0.4% on 256); the table is tiny and its cost is in the lookups, not its size.
     "draft": TableSizes(32, 256, 8, 32, 16, 8, 12, 24, 20, 64),
-    "preview": TableSizes(64, 256, 16, 64, 16, 8, 16, 32, 32, 128),
+    # 32 mu_s nodes, as production: against 16 (measured, bench/sky.py), sky at sun 2 deg 2.3% ->
+    # 0.5% RMS, at -4 deg 8.7% -> 1.9%, twilight irradiance 7.2% -> 3.1% RMS, for ~2x the time.
+    "preview": TableSizes(64, 256, 16, 64, 32, 8, 16, 32, 32, 128),
     "production": TableSizes(),  # the reference's sizes: T 256x64, S 32x128x32x8
 }
 
