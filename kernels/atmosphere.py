@@ -352,7 +352,9 @@ def _geometric_lerp(a, b, t):
     a, b = np.maximum(a, 0.0), np.maximum(b, 0.0)
     low, high = np.minimum(a, b), np.maximum(a, b)
     f = GEOMETRIC_FLOOR * np.maximum(high, 1e-30)
-    return np.clip(np.exp((1.0 - t) * np.log(a + f) + t * np.log(b + f)) - f, low, high)  # clip: rounding
+    a_f = a + f
+    out = a_f * np.exp(t * np.log((b + f) / a_f)) - f  # one log, one exp
+    return np.minimum(np.maximum(out, low, out=out), high, out=out)  # rounding
 
 
 def _lerp_or_geometric(a, b, t, geometric):
