@@ -11,11 +11,13 @@
    ground sky irradiance (the irradiance table) for suns from -10 to 90 deg; transmittance to
    the top from 0-50 km against a brute-force optical-depth integral (exact, not the reference);
    and the identity "table irradiance = integral of sky_radiance cos over the hemisphere".
-   The reference's own error: with the sun high, the scattering density's sun-centred direction
-   rule converges slowly (it cuts the horizon, where the incident light jumps from sky to
-   ground, through its sparse outer rings); a second table, on 'preview' sizes, measures that
-   rule from 16 x 32 to 64 x 128 nodes. The reference's 24 x 48 rule is ~2% off with the sun
-   overhead, ~1% at 45 deg and under 0.3% from 10 deg down, so errors below that are not resolved.
+   Suns sit on the reference's own mu_s nodes (SUN_ELEVATIONS snapped to the nearest; the
+   irradiance at every node from -10 to 90 deg), so its interpolation in mu_s, which is what
+   the smaller tables are judged on in twilight, adds nothing to its own error.
+   The reference's own error: a second table, on 'preview' sizes, measures the scattering
+   density's direction rule from 16 x 32 to 64 x 128 nodes (split at the horizon, where the
+   incident light jumps from sky to ground): within 0.1% with the sun high and ~0.5% in
+   twilight at 16 x 32, so the reference's 24 x 48 rule resolves errors down to about that.
 2. SH order (kernels/skylight.py), CIE type 12 (clear) and the atmosphere, 'preview' tables,
    bands 1..--bands: projection seconds (project_sky_sh), fit seconds (sky_fit_table, holdout
    included), the SkyFit's own fit/holdout/level errors, one relight (SkyFit.for_spec) in
@@ -31,8 +33,8 @@
 
 Prints tables, writes bench/results/sky.json (sections not rerun are kept from the last file)
 and docs/sky_bench.png (matplotlib, bench/requirements.txt). Zenith is registered from this
-source tree (demo/level.py's load_zenith). About 10 minutes on 2 cores the first time (the reference
-tables take 7 of them), 3 minutes once they are cached.
+source tree (demo/level.py's load_zenith). About 14 minutes on 2 cores the first time (the reference
+tables take 8 of them), 6 minutes once they are cached (the direction-rule table 3 of them).
 """
 
 import argparse
@@ -147,8 +149,11 @@ def bench_tables():
     ref, ref_seconds = reference_tables()
     p = atm.PRESETS["earth"]
     dirs = view_directions()
-    irr_el = np.linspace(-10.0, 90.0, 101)
+    nodes = np.degrees(np.arcsin(ref.mapping.mu_s_of_x(np.linspace(0.0, 1.0, REFERENCE.scattering_mu_s))))
+    irr_el = nodes[nodes >= -10.0]
     irr_suns = sun_direction(irr_el, 0.0)
+    # sun elevation as evaluated (a reference node) for each nominal one (the JSON keys)
+    sky_el = {el: float(nodes[np.argmin(np.abs(nodes - el))]) for el in SUN_ELEVATIONS}
     rb = p.bottom_radius
     rays_r, rays_mu = [], []
     for h in (0.0, 1e3, 5e3, 20e3, 50e3):
@@ -159,7 +164,7 @@ def bench_tables():
         rays_mu.append(mu_h + (1 - mu_h) * s * s)
     rays_r, rays_mu = np.concatenate(rays_r), np.concatenate(rays_mu)
     t_exact = exact_transmittance(p, rays_r, rays_mu)
-    ref_sky = {el: atm.sky_radiance(ref, 0.0, dirs, sun_direction(el, 0.0)) for el in SUN_ELEVATIONS}
+    ref_sky = {el: atm.sky_radiance(ref, 0.0, dirs, sun_direction(sky_el[el], 0.0)) for el in SUN_ELEVATIONS}
     ref_irr = atm.sky_irradiance(ref, 0.0, irr_suns)
     rows = []
     candidates = [(name, atm.TABLE_PRESETS[name]) for name in ("draft", "preview", "production")]
@@ -173,8 +178,9 @@ def bench_tables():
         row = dict(size=name, sizes={k: getattr(sizes, k) for k in atm.TableSizes.__dataclass_fields__},
                    seconds=seconds, table_bytes=table_bytes(tables))
         if name != "reference":
-            sky = {el: relative_errors(atm.sky_radiance(tables, 0.0, dirs, sun_direction(el, 0.0)), ref_sky[el])
+            sky = {el: relative_errors(atm.sky_radiance(tables, 0.0, dirs, sun_direction(sky_el[el], 0.0)), ref_sky[el])
                    for el in SUN_ELEVATIONS}
+            row["sun_elevations_evaluated"] = {str(el): v for el, v in sky_el.items()}
             row["sky_rel_rmse"] = {str(el): v[0] for el, v in sky.items()}
             row["sky_rel_max"] = {str(el): v[1] for el, v in sky.items()}
             rel = atm.sky_irradiance(tables, 0.0, irr_suns) / ref_irr - 1
@@ -192,13 +198,15 @@ def bench_tables():
         rows.append(row)
         print(f"{name}: {seconds:.1f} s, {row['table_bytes'] / 2**20:.1f} MiB", flush=True)
 
-    print("\nsky radiance from the ground against the reference, relative RMSE (max) per sun elevation")
+    print("\nsky radiance from the ground against the reference, relative RMSE (max) per sun elevation (evaluated at "
+          + ", ".join(f"{v:.2f}" for v in sky_el.values()) + " deg, the reference's nodes)")
     print("size        seconds  MiB(f64) " + "".join(f"{f'sun {e:g}':>17s}" for e in SUN_ELEVATIONS))
     for row in rows:
         cells = "".join(f"{row['sky_rel_rmse'][str(e)]:9.4f} ({row['sky_rel_max'][str(e)]:.3f})" if "sky_rel_rmse"
                         in row else f"{'-':>17s}" for e in SUN_ELEVATIONS)
         print(f"{row['size']:10s} {row['seconds']:8.1f} {row['table_bytes'] / 2**20:8.1f}  {cells}")
-    print("\nground sky irradiance against the reference (day: sun 0..90, twilight: -10..0 deg), relative RMS / max;"
+    print("\nground sky irradiance against the reference at its mu_s nodes (day: sun 0..90, twilight: -10..0 deg), "
+          "relative RMS / max;"
           "\ntransmittance against the exact integral, relative RMS / max; |E table / integral of L cos - 1| at sun "
           "90, 45 and the worst mu_s node")
     print("size        E day rms   max      E twilight rms  max     T rms    T max     E=intL 90  45      nodes")
@@ -213,9 +221,10 @@ def bench_tables():
 
 
 def bench_direction_rule():
-    """The scattering density's sun-centred direction rule on 'preview' table sizes, against the
-    finest rule here (64 x 128): with the sun high, that rule cuts the horizon (where the incident
-    light jumps from sky to ground) through its sparse outer rings and converges slowly."""
+    """The scattering density's direction rule on 'preview' table sizes, against the finest rule
+    here (64 x 128). The rule is split at the horizon, where the incident light jumps from sky to
+    ground (a sun-centred rule, used before, cut it through its sparse outer rings with the sun
+    high and was 4.1% off at 16 x 32 with the sun overhead, 0.9% at 48 x 96)."""
     import dataclasses
 
     print("\n== Scattering-density direction rule ('preview' sizes), sky radiance rel RMSE against 64 x 128 nodes",

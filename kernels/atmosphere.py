@@ -52,8 +52,9 @@ What this implementation does differently from the reference, and why:
 - the density is tabulated on its own uniform-mu grid and computed for all outgoing
   directions at once as a matrix product (a loop over mu_s only).
 
-Precompute time on 2 CPU cores (Earth, 4 orders): 'draft' 0.5 s, 'preview' 3.5 s,
-'production' (the reference's table sizes) 35 s; cache them with precompute(cache_dir=...).
+Precompute time on 2 shared CPU cores (Earth, 4 orders; bench/sky.py): 'draft' 0.7-1.3 s,
+'preview' 9-10 s, 'production' (the reference's table sizes) 50-69 s; cache them with
+precompute(cache_dir=...).
 """
 
 from __future__ import annotations
