@@ -425,7 +425,7 @@ class SkyFit:
     the horizon, measured), and the CIE shape stays that of e0 (its sun sits on the horizon). The level
     (horizontal sky irradiance, W/m^2/nm) is tabulated every IRRADIANCE_STEP_DEG and at
     LEVEL_SUBDIVISIONS points per cell of the atmosphere's irradiance table, and interpolated
-    log-linearly: that table is piecewise linear in its mu_s coordinate and spans six decades
+    log-linearly: that table is interpolated piecewise in its mu_s coordinate and spans six decades
     through twilight, where no low polynomial follows it (measured: log-Chebyshev of degree
     8..20 over [-12, 90] deg misses by 40-140%).
 
@@ -540,9 +540,10 @@ def _fit_shape(spec: SkySpec, nodes, elevation_range, degree: int, bands: int, c
 
 def _table_kinks_deg(spec: SkySpec, low: float, cache_dir=None) -> np.ndarray:
     """Sun elevations (deg) of the irradiance table's mu_s nodes and LEVEL_SUBDIVISIONS steps
-    between them: the level is piecewise linear in the table's mu_s coordinate, so between
-    these nodes it is smooth (log-linear interpolation stays second order), and they crowd
-    near the horizon as the table's coordinate does, where the level changes fastest."""
+    between them: the level is interpolated piecewise in the table's mu_s coordinate (linearly
+    by day, geometrically between nodes both below the horizon), so between these nodes it is
+    smooth (log-linear interpolation stays second order), and they crowd near the horizon as
+    the table's coordinate does, where the level changes fastest."""
     tables = atmosphere_tables(spec, cache_dir)
     x = np.linspace(0.0, 1.0, (tables.irradiance.shape[1] - 1) * LEVEL_SUBDIVISIONS + 1)
     kinks = np.degrees(np.arcsin(np.clip(tables.mapping.mu_s_of_x(x), -1.0, 1.0)))
