@@ -23,7 +23,7 @@ build: $(VPY)
 	$(VPY) bin/build_extension.py --output dist
 
 bench: $(VPY)
-	$(VPY) bench/direct.py
+	$(VPY) bench/direct.py --scale 6 --subdivisions 2 --density 10
 
 bench-tradeoff: $(VPY)
 	$(VPY) -m pip install --quiet -r bench/requirements.txt

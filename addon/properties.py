@@ -9,10 +9,15 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
 from ..kernels import atmosphere as atmosphere_model
 from ..kernels import skylight as sky_model
 
+# Measured by bench/tradeoff.py (3 bounces, relative RMSE of the best 98% of texels against a
+# converged Cycles bake; README "Indirect light"): shown in the preset menu's tooltips.
 PRESETS = (
-    ("draft", "Draft", "Few shadow rays: fast, noisy soft shadows"),
-    ("preview", "Preview", "Balanced"),
-    ("production", "Production", "Many shadow rays: clean soft shadows"),
+    ("draft", "Draft", "8 shadow rays, EVSM sun shadows, 100k photons. Measured: demo level 5.8 s at 9.1% "
+     "error, Cornell box 2.1 s at 4.7%"),
+    ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 12.8 s at 4.8% error, "
+     "Cornell box 6.1 s at 2.5%"),
+    ("production", "Production", "128 shadow rays, 1M photons. Measured: demo level 48 s at 4.2% error, "
+     "Cornell box 27.8 s at 1.4%"),
 )
 
 

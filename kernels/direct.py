@@ -19,6 +19,10 @@ from .scene import LightSnapshot
 
 INV_PI = 1.0 / np.pi
 R2 = (0.7548776662466927, 0.5698402909980532)  # Roberts' R2 low-discrepancy sequence
+# Footprint positions: the last two axes of Roberts' R4 sequence (1 / g^3, 1 / g^4, g^5 = g + 1),
+# so (light sample, position) pairs form one 4-D Kronecker sequence, stratified jointly,
+# with no per-texel shuffle (an argsort per light and chunk cost as much as the rays).
+FOOTPRINT_SEQUENCE = (0.6287067210378087, 0.5385972572236101)
 TEXELS_PER_CHUNK = 1 << 14
 RAYS_PER_BATCH = 1 << 18
 
@@ -222,36 +226,49 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             step = footprint.step[sl].astype(np.float64)
             slack = 0.5 * (np.linalg.norm(step[:, 0], axis=1) + np.linalg.norm(step[:, 1], axis=1))
             slack += np.linalg.norm(footprint.shift[sl], axis=1)
+        at_steps = {}
+
+        def positions(index, samples):
+            """Sample positions and weights of the chunk's texels `index` (local), or their
+            sample points alone for a hard light or without footprints."""
+            if not (spread and samples > 1):
+                return origin32[index], None
+            if samples not in at_steps:
+                at_steps[samples] = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None]
+                                     * np.asarray(FOOTPRINT_SEQUENCE, np.float32))
+            # The footprint sequence, Cranley-Patterson rotated per texel.
+            count = len(origin32[index])
+            v = np.mod(local_rng.random((count, 2), np.float32)[None] + at_steps[samples][:, None, :],
+                       np.float32(1.0))
+            where = np.arange(sl.start, sl.stop)[index]
+            return footprint.sample(where, origin32[index], v)
+
         for light, samples in jobs:
-            rotation = local_rng.random((m, 2), np.float32)
-            # (S, m, 2): the R2 sequence, Cranley-Patterson rotated per texel.
-            steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
-            u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
-            at, weight = origin32, None
-            if spread and samples > 1:
-                # Positions from a second rotated R2 set, paired with the light samples by a
-                # random permutation per texel (independent, each set still stratified).
-                order = np.argsort(local_rng.random((samples, m), np.float32), axis=0)
-                v = np.mod(local_rng.random((m, 2), np.float32)[None] + steps[:, None, :], np.float32(1.0))
-                v = np.take_along_axis(v, order[..., None], axis=0)
-                at, weight = footprint.sample(sl, origin32, v)
-            if light is emitters:
-                pick = np.mod(local_rng.random(m, np.float32)[None]
-                              + ((np.arange(samples, dtype=np.float32) + 0.5) / samples)[:, None], 1.0)
-                total += _emitter_batch(tracer, at, nrm32, emitters, u, pick, weight)
-                continue
             if id(light) in sun_visibility:
                 to_sun = -np.asarray(light.direction, np.float64)
                 cos_r = np.clip(nrm @ to_sun, 0, None) * sun_visibility[id(light)][sl]
                 total += cos_r[:, None] * np.asarray(light.power, np.float64)[None]
                 continue
-            # Only texels the light can reach are sampled: the rest would be all inactive rays.
-            reach = np.nonzero(may_reach(light, origin, nrm, slack))[0]
-            if len(reach) == m:
-                total += _light_batch(tracer, at, nrm32, light, u, weight)
-            elif len(reach):
-                total[reach] += _light_batch(tracer, at[..., reach, :], nrm32[reach], light, u[:, reach],
-                                             None if weight is None else weight[:, reach])
+            if light is emitters:
+                index = slice(None)
+            else:
+                # Only texels the light can reach are sampled: the rest would be all inactive rays.
+                reach = np.nonzero(may_reach(light, origin, nrm, slack))[0]
+                if not len(reach):
+                    continue
+                index = slice(None) if len(reach) == m else reach
+            count = len(origin32[index])
+            rotation = local_rng.random((count, 2), np.float32)
+            # (S, count, 2): the R2 sequence, Cranley-Patterson rotated per texel.
+            steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
+            u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
+            at, weight = positions(index, samples)
+            if light is emitters:
+                pick = np.mod(local_rng.random(m, np.float32)[None]
+                              + ((np.arange(samples, dtype=np.float32) + 0.5) / samples)[:, None], 1.0)
+                total += _emitter_batch(tracer, at, nrm32, emitters, u, pick, weight)
+            else:
+                total[index] += _light_batch(tracer, at, nrm32[index], light, u, weight)
         result[sl] = (total * INV_PI).astype(np.float32)
         with lock:
             done[0] += m * sum(s for _, s in jobs)

@@ -132,9 +132,9 @@ class BakeSettings:
     @staticmethod
     def preset(name: str, **overrides) -> "BakeSettings":
         table = {
-            "draft": dict(shadow_samples=4, emissive_samples=4, sun_shadows="evsm4", sky_rays=32),
-            "preview": dict(shadow_samples=16, emissive_samples=16, sky_rays=64),
-            "production": dict(shadow_samples=64, emissive_samples=64, sky_rays=256),
+            "draft": dict(shadow_samples=8, emissive_samples=8, sun_shadows="evsm4", sky_rays=32),
+            "preview": dict(shadow_samples=32, emissive_samples=32, sky_rays=64),
+            "production": dict(shadow_samples=128, emissive_samples=128, sky_rays=256),
         }
         if name not in table:
             raise BakeError(f"unknown preset {name!r}; choose one of {', '.join(table)}")

@@ -188,18 +188,30 @@ class Footprint:
         sample inside keeps all S at its sample point.
         """
         o = (u - np.float32(0.5)).astype(np.float32)
-        step, bary_step = self.step[sl], self.bary_step[sl]
-        bary = self.bary[sl][None] + o[..., :1] * bary_step[None, :, 0] + o[..., 1:] * bary_step[None, :, 1]
-        inside = np.all(bary >= 0, axis=-1)
-        count = inside.sum(axis=0)
-        none = count == 0
-        inside[:, none] = True
-        o[:, none] = 0
-        shift = np.where(none[:, None], np.float32(0), self.shift[sl])
+        step, bary_step, bary0 = self.step[sl], self.bary_step[sl], self.bary[sl]
+        shift = self.shift[sl]
+        weight = np.ones(o.shape[:2], np.float32)
+        # Barycentrics are affine over the square: it lies inside the triangle when its four
+        # corners do, and then every sample counts alike (most texels); only the others are tested.
+        reach = 0.5 * (np.abs(bary_step[:, 0]) + np.abs(bary_step[:, 1]))
+        partial = np.nonzero(np.any(bary0 - reach < 0, axis=1))[0]
+        if len(partial):
+            op = o[:, partial]
+            bary = (bary0[partial][None] + op[..., :1] * bary_step[None, partial, 0]
+                    + op[..., 1:] * bary_step[None, partial, 1])
+            inside = np.all(bary >= 0, axis=-1)
+            count = inside.sum(axis=0)
+            none = count == 0
+            inside[:, none] = True
+            op[:, none] = 0
+            o[:, partial] = op
+            shift = shift.copy()
+            shift[partial[none]] = 0
+            weight[:, partial] = inside * (np.float32(len(u)) / np.maximum(np.where(none, len(u), count), 1)
+                                           ).astype(np.float32)
         positions = (points.astype(np.float32)[None] + shift[None]
                      + o[..., :1] * step[None, :, 0] + o[..., 1:] * step[None, :, 1])
-        weight = inside * (np.float32(len(u)) / np.maximum(np.where(none, len(u), count), 1)).astype(np.float32)
-        return positions, weight.astype(np.float32)
+        return positions, weight
 
 
 def texel_footprint(uv_px: np.ndarray, positions_world: np.ndarray, cover: Coverage) -> Footprint:
