@@ -718,7 +718,8 @@ def _on_frame_change(scene, *args):
     try:
         # Renders and scrubbing move the World too; viewport playback only the PRT and the sun.
         update_sky_time(scene, world=not playing)
-    except BakeError as error:  # a bad stored spec must not break playback
+    except (BakeError, RuntimeError, AttributeError) as error:  # a bad spec or locked data must not
+        # break playback or a render
         print(f"zenith: sky not updated: {error}", file=sys.stderr)
 
 

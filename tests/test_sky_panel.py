@@ -368,3 +368,40 @@ def test_sky_light_through_the_hole_of_an_integrating_sphere_bounces_as_the_clos
         got = means[bounces] - means[0]
         print(f"integrating sphere, {bounces} bounce(s): {got:.5f} against {expected:.5f} ({got / expected:.4f})")
         assert got == pytest.approx(expected, rel=0.01 if bounces == 1 else 0.05)
+
+
+def test_an_animation_render_relights_every_frame(zenith, empty_scene, tmp_path):
+    """With the Time of Day keyframed, a Cycles animation render of a PRT bake shows each
+    frame's sky (the frame handler writes the coefficients while the render runs)."""
+    from bl_ext.user_default.zenith.addon import skylight, writeback
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import sh, skylight as sky_model
+
+    rho = 0.5
+    _open_floor(size=20.0, albedo=rho)
+    spec = sky_model.SkySpec.from_time(48.85, 2.35, "2024-06-21 10:00", 2.0, kind="cie", table_sizes="draft",
+                                       prt=True)
+    BakeJob(bpy.context, "draft", str(tmp_path), sky=spec).run_blocking()
+    scene = empty_scene
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(camera)
+    camera.location = (0.0, 0.0, 3.0)
+    scene.camera = camera
+    scene.render.resolution_x = scene.render.resolution_y = 16
+    scene.render.engine = "CYCLES"
+    scene.cycles.samples = 2
+    scene.view_settings.view_transform = "Standard"
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    times = {1: 8.0, 2: 16.0}
+    for frame, hours in times.items():
+        scene.zenith.time_of_day = hours
+        scene.keyframe_insert("zenith.time_of_day", frame=frame)
+    scene.frame_start, scene.frame_end = 1, 2
+    scene.render.filepath = str(tmp_path / "frame_")
+    skylight.register_time_handler()  # the add-on's own (registering again is a no-op)
+    bpy.ops.render.render(animation=True)
+    for frame, hours in times.items():
+        pixel = writeback.read_exr(str(tmp_path / f"frame_{frame:04d}.exr"))[8, 8, :3]
+        at = spec.at_time(hours)
+        expected = rho * sh.irradiance(sky_model.sky_fit_table(at).for_spec(at), np.array([[0.0, 0.0, 1.0]]))[0] / np.pi
+        np.testing.assert_allclose(pixel, expected, rtol=0.02)
