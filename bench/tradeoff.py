@@ -1,6 +1,6 @@
 """Speed against accuracy: Zenith's presets and Cycles' bake at 16-1024 samples, one process, same UVs.
 
-    .venv/bin/python bench/tradeoff.py [--scenes cornell,window,level] [--bounces 3] [--reference 4096]
+    .venv/bin/python bench/tradeoff.py [--scenes cornell,window,level,level_380k] [--bounces 3] [--reference 4096]
                                        [--reference cornell=16384,window=4096]
 
 Each scene is laid out once by Zenith (its Lightmap UVs), then baked by Zenith
@@ -121,7 +121,18 @@ def level():
     return [o for o in bpy.context.scene.objects if o.type == "MESH"], 4.0
 
 
-SCENES = {"cornell": cornell_box, "window": window_room, "level": level}
+def level_380k():
+    """The same level with a 4-level simple subdivision: 380,928 triangles (over the talk's
+    254k), the same texels, so its Cycles reference stays within reach on 2 cores."""
+    import bpy
+
+    import level as demo
+
+    demo.build(2, 4)
+    return [o for o in bpy.context.scene.objects if o.type == "MESH"], 4.0
+
+
+SCENES = {"cornell": cornell_box, "window": window_room, "level": level, "level_380k": level_380k}
 
 
 def main():
@@ -153,6 +164,14 @@ def main():
     for name in args.scenes.split(","):
         bpy.ops.wm.read_homefile(use_empty=True)
         objects, density = SCENES[name]()
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        triangle_count = 0
+        for ob in objects:
+            evaluated = ob.evaluated_get(depsgraph)
+            mesh = evaluated.to_mesh()
+            mesh.calc_loop_triangles()
+            triangle_count += len(mesh.loop_triangles)
+            evaluated.to_mesh_clear()
         scene = bpy.context.scene
         scene.zenith.texel_density = density
         results = {}
@@ -217,7 +236,7 @@ def main():
             rel98 = float(np.sqrt(np.mean((a[core] - b[core]) ** 2)) / b.mean())
             rows.append(dict(scene=name, engine=engine, setting=setting, seconds=seconds, rel_rmse=rel,
                              rel_rmse_98=rel98, reference_samples=reference_samples,
-                             texels=int(mask.sum()), triangles=sum(len(o.data.polygons) for o in objects),
+                             texels=int(mask.sum()), triangles=triangle_count,
                              phases=phases))
             print(f"{name:8s} {engine:6s} {str(setting):10s} {seconds:8.2f} s  rel RMSE {rel:.4f}  "
                   f"best 98% {rel98:.4f}", flush=True)
@@ -225,6 +244,11 @@ def main():
             if r["scene"] == name:
                 r["reference_noise"] = reference_noise
         print(f"{name:8s} reference noise (relative RMSE) {reference_noise:.4f}", flush=True)
+    kept = os.path.join(ROOT, "bench", "results", "tradeoff.json")
+    if os.path.exists(kept):  # the scenes not rerun this time stay as they were measured
+        with open(kept) as f:
+            ran = {r["scene"] for r in rows}
+            rows = [r for r in json.load(f) if r["scene"] not in ran] + rows
     for path in (os.path.join(out, "tradeoff.json"), os.path.join(ROOT, "bench", "results", "tradeoff.json")):
         with open(path, "w") as f:
             json.dump(rows, f, indent=1, default=float)

@@ -260,20 +260,16 @@ def test_the_time_of_day_moves_the_driven_sun_and_update_sky_relights_without_a_
         bpy.ops.zenith.update_sky()
 
 
-def test_eevee_and_cycles_renders_follow_the_time_of_day(zenith, empty_scene, tmp_path):
-    """Both engines read the sky SH from the scene's properties: an open floor of albedo rho
-    baked relightable renders rho E(up)/pi at each time, E from the group's coefficients."""
-    from bl_ext.user_default.zenith.addon import skylight
+def _relightable_floor_under_a_camera(scene, tmp_path, rho):
+    """A 20 m floor of albedo rho baked relightable (CIE 12, Paris, 10:00), a camera 3 m above
+    it, 16 x 16 float renders with the Standard view: returns (the baked spec, the scene)."""
     from bl_ext.user_default.zenith.addon.bake import BakeJob
-    from bl_ext.user_default.zenith.addon import writeback
-    from bl_ext.user_default.zenith.kernels import sh, skylight as sky_model
+    from bl_ext.user_default.zenith.kernels import skylight as sky_model
 
-    rho = 0.5
     _open_floor(size=20.0, albedo=rho)
     spec = sky_model.SkySpec.from_time(48.85, 2.35, "2024-06-21 10:00", 2.0, kind="cie", cie_type=12,
                                        table_sizes="draft", prt=True)
     BakeJob(bpy.context, "draft", str(tmp_path), sky=spec).run_blocking()
-    scene = empty_scene
     camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
     scene.collection.objects.link(camera)
     camera.location = (0.0, 0.0, 3.0)
@@ -282,6 +278,18 @@ def test_eevee_and_cycles_renders_follow_the_time_of_day(zenith, empty_scene, tm
     scene.view_settings.view_transform = "Standard"
     scene.view_settings.exposure = 0.0
     scene.render.image_settings.file_format = "OPEN_EXR"
+    return spec, scene
+
+
+def test_eevee_and_cycles_renders_follow_the_time_of_day(zenith, empty_scene, tmp_path):
+    """Both engines read the sky SH from the scene's properties: an open floor of albedo rho
+    baked relightable renders rho E(up)/pi at each time, E from the group's coefficients."""
+    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.kernels import sh, skylight as sky_model
+
+    rho = 0.5
+    spec, scene = _relightable_floor_under_a_camera(empty_scene, tmp_path, rho)
     scene.cycles.samples = 4
     # Headless Eevee here takes ~40 s for every render after its first (any shader), so it
     # renders once, at a time other than the baked one.
@@ -374,24 +382,12 @@ def test_an_animation_render_relights_every_frame(zenith, empty_scene, tmp_path)
     """With the Time of Day keyframed, a Cycles animation render of a PRT bake shows each
     frame's sky (the frame handler writes the coefficients while the render runs)."""
     from bl_ext.user_default.zenith.addon import skylight, writeback
-    from bl_ext.user_default.zenith.addon.bake import BakeJob
     from bl_ext.user_default.zenith.kernels import sh, skylight as sky_model
 
     rho = 0.5
-    _open_floor(size=20.0, albedo=rho)
-    spec = sky_model.SkySpec.from_time(48.85, 2.35, "2024-06-21 10:00", 2.0, kind="cie", table_sizes="draft",
-                                       prt=True)
-    BakeJob(bpy.context, "draft", str(tmp_path), sky=spec).run_blocking()
-    scene = empty_scene
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    camera.location = (0.0, 0.0, 3.0)
-    scene.camera = camera
-    scene.render.resolution_x = scene.render.resolution_y = 16
+    spec, scene = _relightable_floor_under_a_camera(empty_scene, tmp_path, rho)
     scene.render.engine = "CYCLES"
     scene.cycles.samples = 2
-    scene.view_settings.view_transform = "Standard"
-    scene.render.image_settings.file_format = "OPEN_EXR"
     times = {1: 8.0, 2: 16.0}
     for frame, hours in times.items():
         scene.zenith.time_of_day = hours
