@@ -26,6 +26,21 @@ from ..kernels.scene import BakeError, BakeSettings
 from . import snapshot, writeback
 
 
+def lightmap_stem(scene) -> str:
+    """The file stem of a scene's lightmap pages, transfer pages and sky image."""
+    return bpy.path.clean_name(scene.name) + "_lightmap"
+
+
+def sky_image_path(scene, folder: str) -> str:
+    """Where a bake (and Update Sky) writes the World's sky image."""
+    return os.path.join(folder, lightmap_stem(scene) + "_sky.exr")
+
+
+def cache_folder(folder: str) -> str:
+    """Unwraps and atmosphere tables, kept beside the lightmaps of `folder`."""
+    return os.path.join(folder, ".zenith_cache")
+
+
 def output_folder(scene, override: str | None = None) -> str:
     path = override or scene.zenith.output_dir or "//lightmaps/"
     if path.startswith("//") and not bpy.data.filepath:
@@ -69,7 +84,7 @@ class BakeJob:
             raise BakeError(f"--bounces {bounces}: use 0 (direct light only) or more")
         self.folder = output_folder(self.scene, output)
         self.uv_name = props.uv_name or "Lightmap"
-        self.stem = bpy.path.clean_name(self.scene.name) + "_lightmap"
+        self.stem = lightmap_stem(self.scene)
         from . import skylight
 
         self.sky = skylight.spec_from_scene(self.scene, self.preset_name) if sky is SCENE_SKY else sky
@@ -105,7 +120,7 @@ class BakeJob:
                 else:
                     snap.lightmap_uv = snapshot.loop_uv(mesh, self.uv_name, loops)
             self.originals.append((ob, snap, loops))
-        self.cache_dir = os.path.join(self.folder, ".zenith_cache")
+        self.cache_dir = cache_folder(self.folder)
         self.seconds["snapshot"] = time.perf_counter() - t
 
     # stage 2 (worker)
@@ -210,7 +225,7 @@ class BakeJob:
             for mat in materials:
                 skylight.unwire_prt(mat)
             skylight.store_spec(self.scene, self.sky)
-        skylight.set_sky_world(self.scene, self.sky, os.path.join(self.folder, self.stem + "_sky.exr"))
+        skylight.set_sky_world(self.scene, self.sky, sky_image_path(self.scene, self.folder))
 
     def rollback(self):
         """Put every UV map this job touched, and the sun light it drove, back as they were."""

@@ -1,5 +1,6 @@
 """Zenith's settings on Scene, Object and Light."""
 
+import dataclasses
 import math
 
 import bpy
@@ -71,13 +72,30 @@ ATMOSPHERE_PROPERTIES = (
 )
 
 
+def write_atmosphere(props, values: dict) -> None:
+    """Set the Sky panel's atmosphere fields from AtmosphereParameters values (field -> value, in
+    the model's units; fields not given, or not in the panel, are left alone)."""
+    for prop, field, factor in ATMOSPHERE_PROPERTIES:
+        if field in values:
+            value = values[field]
+            setattr(props, prop, tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor)
+    if "mu_s_min" in values:
+        props.twilight_limit = math.asin(max(-1.0, min(1.0, values["mu_s_min"])))
+
+
+def read_atmosphere(props) -> dict:
+    """The Sky panel's atmosphere fields as AtmosphereParameters values (field -> value)."""
+    out = {}
+    for prop, field, factor in ATMOSPHERE_PROPERTIES:
+        value = getattr(props, prop)
+        out[field] = tuple(v / factor for v in value) if hasattr(value, "__len__") else value / factor
+    out["mu_s_min"] = math.sin(props.twilight_limit)
+    return out
+
+
 def load_atmosphere_preset(props, name: str) -> None:
     """Copy preset `name`'s parameters into the Sky panel's atmosphere fields."""
-    params = atmosphere_model.PRESETS[name]
-    for prop, field, factor in ATMOSPHERE_PROPERTIES:
-        value = getattr(params, field)
-        setattr(props, prop, tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor)
-    props.twilight_limit = math.asin(max(-1.0, min(1.0, params.mu_s_min)))
+    write_atmosphere(props, dataclasses.asdict(atmosphere_model.PRESETS[name]))
 
 
 def _atmosphere_preset_changed(self, context):

@@ -103,19 +103,20 @@ def write_transfer_pages(folder: str, stem: str, transfer_pages) -> list[list[st
 
     finals = iter(writeback.write_all_or_none(items()))
     files = [[next(finals) if p is not None else None for p in pages] for _ in range(groups)]
-    for g in range(groups):
-        for k, page in enumerate(pages):
+
+    def remove_stale(g, written) -> None:
+        """Group g's tiles of pages not written now, and of pages past the last."""
+        for k in range(len(pages)):
             stale = transfer_tile_path(folder, stem, g, k)
-            if page is None and os.path.exists(stale):
+            if k not in written and os.path.exists(stale):
                 os.remove(stale)
-        writeback.remove_tiles_from(lambda k, g=g: transfer_tile_path(folder, stem, g, k), len(pages))
+        writeback.remove_tiles_from(lambda k: transfer_tile_path(folder, stem, g, k), len(pages))
+
+    for g in range(groups):
+        remove_stale(g, set(present))
     g = groups
     while any(os.path.exists(transfer_tile_path(folder, stem, g, k)) for k in range(len(pages) + 1)):
-        for k in range(len(pages)):  # groups of a higher SH order
-            stale = transfer_tile_path(folder, stem, g, k)
-            if os.path.exists(stale):
-                os.remove(stale)
-        writeback.remove_tiles_from(lambda k, g=g: transfer_tile_path(folder, stem, g, k), len(pages))
+        remove_stale(g, set())  # groups of a higher SH order
         g += 1
     return files
 
@@ -421,18 +422,17 @@ SUN_NAME = "Zenith Sun"
 
 def _atmosphere_overrides(props) -> dict:
     """Fields of the panel's atmosphere that differ from its preset (float32 storage: 1e-5)."""
-    from .properties import ATMOSPHERE_PROPERTIES
+    from .properties import read_atmosphere
 
     preset = atmosphere_model.PRESETS[props.atmosphere]
     out = {}
-    for prop, field, factor in ATMOSPHERE_PROPERTIES:
-        value = getattr(props, prop)
-        value = tuple(v / factor for v in value) if hasattr(value, "__len__") else value / factor
-        if not np.allclose(value, getattr(preset, field), rtol=1e-5, atol=0.0):
+    for field, value in read_atmosphere(props).items():
+        if field == "mu_s_min":
+            same = math.isclose(value, preset.mu_s_min, rel_tol=1e-5, abs_tol=1e-7)
+        else:
+            same = np.allclose(value, getattr(preset, field), rtol=1e-5, atol=0.0)
+        if not same:
             out[field] = value
-    mu_s_min = math.sin(props.twilight_limit)
-    if not math.isclose(mu_s_min, preset.mu_s_min, rel_tol=1e-5, abs_tol=1e-7):
-        out["mu_s_min"] = mu_s_min
     return out
 
 
@@ -458,7 +458,7 @@ def spec_from_scene(scene, preset: str | None = None):
 
 def spec_to_scene(scene, spec) -> None:
     """Show spec in the Sky panel (after a bake, so the panel says what was baked); None: 'None'."""
-    from .properties import ATMOSPHERE_PROPERTIES
+    from .properties import write_atmosphere
 
     p = scene.zenith.sky
     if spec is None or spec.kind == "uniform":
@@ -467,13 +467,7 @@ def spec_to_scene(scene, spec) -> None:
     p.mode = spec.kind.upper()
     p.cie_type = spec.cie_type
     p.atmosphere = spec.atmosphere  # loads the preset's parameters; the overrides go on top
-    overrides = dict(spec.atmosphere_overrides)
-    for prop, field, factor in ATMOSPHERE_PROPERTIES:
-        if field in overrides:
-            value = overrides[field]
-            setattr(p, prop, tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor)
-    if "mu_s_min" in overrides:
-        p.twilight_limit = math.asin(max(-1.0, min(1.0, overrides["mu_s_min"])))
+    write_atmosphere(p, dict(spec.atmosphere_overrides))
     if p.table_sizes != "PRESET" or spec.table_sizes != scene.zenith.preset:
         p.table_sizes = spec.table_sizes  # 'From Preset' stays while it says the same
     p.altitude, p.bands, p.degree = spec.altitude, spec.bands, spec.degree

@@ -54,6 +54,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 from kernels import atmosphere as atm  # noqa: E402
 from kernels import sh  # noqa: E402
 from kernels.solar import sun_direction  # noqa: E402
+from geometry import upper_hemisphere  # noqa: E402  (tests/geometry.py, bpy-free)
 
 SUN_ELEVATIONS = (90.0, 45.0, 10.0, 2.0, -4.0)
 SUN_AZIMUTH = 120.0  # the SH section turns the sky: rotate_z is part of every relight
@@ -96,17 +97,6 @@ def reference_tables():
     with open(sidecar, "w") as f:
         json.dump({"seconds": seconds, "machine": machine()}, f)
     return tables, seconds
-
-
-def upper_hemisphere(n_mu=96, n_phi=192):
-    """Directions (N, 3) and cos(zenith) dw weights (N,): Gauss-Legendre in mu x mid-point phi."""
-    t, w = np.polynomial.legendre.leggauss(n_mu)
-    mu, w_mu = 0.5 * (t + 1), 0.5 * w
-    phi = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
-    m, p = np.meshgrid(mu, phi, indexing="ij")
-    s = np.sqrt(1 - m * m)
-    dirs = np.stack([s * np.cos(p), s * np.sin(p), m], axis=-1).reshape(-1, 3)
-    return dirs, (w_mu[:, None] * np.full(n_phi, 2 * np.pi / n_phi)[None, :]).reshape(-1), m.reshape(-1)
 
 
 def view_directions():

@@ -226,22 +226,17 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             step = footprint.step[sl].astype(np.float64)
             slack = 0.5 * (np.linalg.norm(step[:, 0], axis=1) + np.linalg.norm(step[:, 1], axis=1))
             slack += np.linalg.norm(footprint.shift[sl], axis=1)
-        at_steps = {}
-
-        def positions(index, samples):
-            """Sample positions and weights of the chunk's texels `index` (local), or their
-            sample points alone for a hard light or without footprints."""
+        def positions(index, count, samples):
+            """Sample positions and weights of the chunk's `count` texels `index` (local), or
+            their sample points alone for a hard light or without footprints."""
+            points = origin32[index]
             if not (spread and samples > 1):
-                return origin32[index], None
-            if samples not in at_steps:
-                at_steps[samples] = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None]
-                                     * np.asarray(FOOTPRINT_SEQUENCE, np.float32))
+                return points, None
             # The footprint sequence, Cranley-Patterson rotated per texel.
-            count = len(origin32[index])
-            v = np.mod(local_rng.random((count, 2), np.float32)[None] + at_steps[samples][:, None, :],
-                       np.float32(1.0))
-            where = np.arange(sl.start, sl.stop)[index]
-            return footprint.sample(where, origin32[index], v)
+            at_steps = (np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(FOOTPRINT_SEQUENCE,
+                                                                                          np.float32)
+            v = np.mod(local_rng.random((count, 2), np.float32)[None] + at_steps[:, None, :], np.float32(1.0))
+            return footprint.sample(np.arange(sl.start, sl.stop)[index], points, v)
 
         for light, samples in jobs:
             if id(light) in sun_visibility:
@@ -257,12 +252,12 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
                 if not len(reach):
                     continue
                 index = slice(None) if len(reach) == m else reach
-            count = len(origin32[index])
+            count = m if isinstance(index, slice) else len(index)
             rotation = local_rng.random((count, 2), np.float32)
             # (S, count, 2): the R2 sequence, Cranley-Patterson rotated per texel.
             steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
             u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
-            at, weight = positions(index, samples)
+            at, weight = positions(index, count, samples)
             if light is emitters:
                 pick = np.mod(local_rng.random(m, np.float32)[None]
                               + ((np.arange(samples, dtype=np.float32) + 0.5) / samples)[:, None], 1.0)

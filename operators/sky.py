@@ -17,15 +17,14 @@ class ZENITH_OT_update_sky(bpy.types.Operator):
 
     def execute(self, context):
         from ..addon import skylight
-        from ..addon.bake import output_folder
+        from ..addon.bake import cache_folder, output_folder, sky_image_path
 
         scene = context.scene
         try:
             folder = output_folder(scene)
             os.makedirs(folder, exist_ok=True)
-            relit = skylight.apply_sky(scene, skylight.spec_from_scene(scene),
-                                       os.path.join(folder, bpy.path.clean_name(scene.name) + "_lightmap_sky.exr"),
-                                       cache_dir=os.path.join(folder, ".zenith_cache"))
+            relit = skylight.apply_sky(scene, skylight.spec_from_scene(scene), sky_image_path(scene, folder),
+                                       cache_dir=cache_folder(folder))
         except (BakeError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

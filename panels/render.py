@@ -4,6 +4,11 @@ Object and Light panels."""
 import bpy
 
 
+def _props(layout, owner, names):
+    for name in names:
+        layout.prop(owner, name)
+
+
 class _Properties:
     """Where every Zenith panel lives: the Properties editor (bl_context set per panel)."""
 
@@ -19,15 +24,8 @@ class ZENITH_PT_render(_Properties, bpy.types.Panel):
         props = context.scene.zenith
         layout = self.layout
         layout.use_property_split = True
-        layout.prop(props, "preset")
-        layout.prop(props, "texel_density")
-        layout.prop(props, "page_size")
-        layout.prop(props, "padding")
-        layout.prop(props, "bounces")
-        layout.prop(props, "sun_shadows")
-        layout.prop(props, "uv_name")
-        layout.prop(props, "output_dir")
-        layout.prop(props, "show_baked")
+        _props(layout, props, ("preset", "texel_density", "page_size", "padding", "bounces", "sun_shadows",
+                               "uv_name", "output_dir", "show_baked"))
         row = layout.row(align=True)
         row.operator("zenith.bake", icon="RENDER_STILL")
         row.operator("zenith.unwrap", icon="UV")
@@ -53,8 +51,7 @@ class ZENITH_PT_quality(_Properties, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         layout.enabled = props.custom_quality
-        for name in QUALITY_KNOBS:
-            layout.prop(props, name)
+        _props(layout, props, QUALITY_KNOBS)
 
 
 class ZENITH_PT_sky(_Properties, bpy.types.Panel):
@@ -75,29 +72,16 @@ class ZENITH_PT_sky(_Properties, bpy.types.Panel):
         layout.prop(sky, "sun_from")
         col = layout.column(align=True)
         if sky.sun_from == "ANGLES":
-            col.prop(sky, "sun_elevation")
-            col.prop(sky, "sun_azimuth")
+            _props(col, sky, ("sun_elevation", "sun_azimuth"))
         else:
-            col.prop(sky, "latitude")
-            col.prop(sky, "longitude")
-            col.prop(sky, "timezone")
-            row = layout.row(align=True)
-            row.prop(sky, "year")
-            row.prop(sky, "month")
-            row.prop(sky, "day")
+            _props(col, sky, ("latitude", "longitude", "timezone"))
+            _props(layout.row(align=True), sky, ("year", "month", "day"))
         layout.prop(scene.zenith, "time_of_day")
-        layout.prop(sky, "strength")
-        layout.prop(sky, "altitude")
-        layout.prop(sky, "sun_light")
+        _props(layout, sky, ("strength", "altitude", "sun_light"))
         if sky.sun_light:
             layout.prop(sky, "sun_object")
-        col = layout.column(heading="Light")
-        col.prop(sky, "prt")
-        col.prop(sky, "interreflection")
-        layout.prop(sky, "bands")
-        layout.prop(sky, "degree")
-        layout.prop(sky, "window")
-        layout.prop(sky, "table_sizes")
+        _props(layout.column(heading="Light"), sky, ("prt", "interreflection"))
+        _props(layout, sky, ("bands", "degree", "window", "table_sizes"))
         layout.operator("zenith.update_sky", icon="WORLD")
 
 
@@ -122,9 +106,7 @@ class ZENITH_PT_sky_atmosphere(_Properties, bpy.types.Panel):
                       ("ozone_absorption", "ozone_center", "ozone_half_width"),
                       ("ground_albedo", "solar_irradiance", "sun_angular_radius", "scattering_orders",
                        "twilight_limit")):
-            col = layout.column(align=True)
-            for name in group:
-                col.prop(sky, name)
+            _props(layout.column(align=True), sky, group)
 
 
 class ZENITH_PT_object(_Properties, bpy.types.Panel):

@@ -18,3 +18,15 @@ def well(radius, depth, segments=256):
     i = np.arange(segments)
     j = (i + 1) % segments
     return Tracer(vertices, np.vstack([np.c_[i, j, segments + j], np.c_[i, segments + j, segments + i]]))
+
+
+def upper_hemisphere(n_mu=96, n_phi=192):
+    """Directions (N, 3), solid-angle weights dw (N,) and cos(zenith) mu (N,) of the upper
+    hemisphere: Gauss-Legendre in mu x mid-point phi (E = sum L mu dw)."""
+    t, w = np.polynomial.legendre.leggauss(n_mu)
+    mu, w_mu = 0.5 * (t + 1), 0.5 * w
+    phi = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
+    m, p = np.meshgrid(mu, phi, indexing="ij")
+    s = np.sqrt(1 - m * m)
+    dirs = np.stack([s * np.cos(p), s * np.sin(p), m], axis=-1).reshape(-1, 3)
+    return dirs, (w_mu[:, None] * np.full(n_phi, 2 * np.pi / n_phi)[None, :]).reshape(-1), m.reshape(-1)

@@ -13,6 +13,8 @@ import pytest
 from kernels import atmosphere as atm
 from kernels.solar import sun_direction
 
+from geometry import upper_hemisphere
+
 TINY = atm.TableSizes(16, 32, 6, 16, 8, 4, 8, 16, 12, 48)
 SMALL = atm.TableSizes(32, 64, 8, 32, 8, 8, 8, 16, 24, 64)
 EARTH = atm.PRESETS["earth"]
@@ -203,17 +205,6 @@ def test_multiple_scattering_orders_add_up_and_each_is_smaller_than_the_last(ear
     assert ratio[-1, 2] > ratio[-1, 0]
 
 
-def upper_hemisphere(n_mu=96, n_phi=192):
-    """Directions (N, 3) and weights cos(zenith) dw (N,) of a Gauss-Legendre x mid-point rule."""
-    t, w = np.polynomial.legendre.leggauss(n_mu)
-    mu, w_mu = 0.5 * (t + 1), 0.5 * w
-    phi = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
-    m, p = np.meshgrid(mu, phi, indexing="ij")
-    s = np.sqrt(1 - m * m)
-    dirs = np.stack([s * np.cos(p), s * np.sin(p), m], axis=-1).reshape(-1, 3)
-    return dirs, (m * w_mu[:, None] * 2 * np.pi / n_phi).reshape(-1)
-
-
 def test_sky_radiance_integrated_over_the_hemisphere_is_the_ground_irradiance_table(earth):
     # E(mu_s) = integral of L(w) cos dw over the upper hemisphere, the sun disc excluded: the
     # irradiance table and sky_radiance describe the same sky. Checked at the table's own mu_s
@@ -221,7 +212,8 @@ def test_sky_radiance_integrated_over_the_hemisphere_is_the_ground_irradiance_ta
     # The sun-centred density rule used to do this integral and straddled the horizon with
     # its sparse outer rings: -6.7% red with the sun overhead on these tables (+8.2% on
     # 'draft'). Measured now: 0.05% overhead, 0.36% at worst (5 deg).
-    dirs, w = upper_hemisphere()
+    dirs, dw, mu = upper_hemisphere()
+    w = dw * mu  # cosine weights
     mu_s = earth.mapping.mu_s_of_x(np.linspace(0.0, 1.0, SMALL.scattering_mu_s))
     for elevation in np.degrees(np.arcsin(mu_s)):
         sun = sun_direction(elevation, 137.0)
