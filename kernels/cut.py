@@ -54,6 +54,7 @@ SUPPORT = 1.5  # a cut node's radial-basis support, in units of its photons' far
 COHERENT = 0.8  # least n_j . n_rep in an accepted node (37 degrees)
 NEIGHBOURS = 16  # cut nodes a lookup blends: its home node and those nearest it
 PLANE = 0.1  # a node's weight falls to 0 this far off its plane, in units of its support
+SHRINK = 1.6  # a k-nearest search first reads the points within a radius holding about SHRINK x k
 
 
 def _segment_min_max(values: np.ndarray, bounds: np.ndarray):
@@ -165,31 +166,36 @@ class KdTree:
             node = 2 * node + right
         return node
 
-    def ball(self, queries: np.ndarray, radius: np.ndarray, facing: np.ndarray | None = None):
-        """Every point within ``radius`` (Q,) of each query (Q, 3); with ``facing`` (Q, 3) unit
-        normals (tree built with normals), only points whose normal n_j has n_j . n > 0.
+    def _leaves(self, queries: np.ndarray, radius: np.ndarray, facing: np.ndarray | None = None):
+        """Leaves whose boxes come within ``radius`` (Q,) of each query (Q, 3) (with ``facing``,
+        whose box of normals holds one facing the query's normal).
 
-        Returns (query (P,), sorted point index (P,), squared distance (P,)).
+        Returns (query (L,), leaf (L,), near2 (L,), far2 (L,)): the squared distances from the
+        query to the nearest and the farthest point of the leaf's box, sorted by query.
         """
-        if self.count == 0 or len(queries) == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
         r2 = np.asarray(radius, np.float64) ** 2
         q = np.arange(len(queries))
         node = np.zeros(len(queries), np.int64)
         for level in range(self.depth + 1):
-            d2 = _box_distance2(queries[q], self.lo[level][node], self.hi[level][node])
-            keep = d2 <= r2[q]
+            near2 = _box_distance2(queries[q], self.lo[level][node], self.hi[level][node])
+            keep = near2 <= r2[q]
             if facing is not None:
                 # Largest n_j . n over the node's box of normals.
                 f = facing[q]
                 best = np.maximum(f * self.normal_lo[level][node], f * self.normal_hi[level][node]).sum(axis=1)
                 keep &= best > 0
-            q, node = q[keep], node[keep]
+            q, node, near2 = q[keep], node[keep], near2[keep]
             if level < self.depth:
                 q = np.repeat(q, 2)
                 node = (2 * node[:, None] + np.array([0, 1])).ravel()
+        x = queries[q]
+        corner = np.maximum(np.abs(x - self.lo[self.depth][node]), np.abs(x - self.hi[self.depth][node]))
+        return q, node, near2, np.einsum("ij,ij->i", corner, corner)
+
+    def _points(self, queries, q, leaf, r2, facing):
+        """The points of leaves ``leaf`` within squared distance r2 (Q,) of their queries ``q``."""
         bounds = self.level_bounds(self.depth)
-        index, owner = _expand(bounds[node], bounds[node + 1] - bounds[node])
+        index, owner = _expand(bounds[leaf], bounds[leaf + 1] - bounds[leaf])
         q = q[owner]
         diff = self.sorted_points[index] - queries[q]
         d2 = np.einsum("ij,ij->i", diff, diff)
@@ -197,6 +203,18 @@ class KdTree:
         if facing is not None:
             keep &= np.einsum("ij,ij->i", self.sorted_normals[index], facing[q]) > 0
         return q[keep], index[keep], d2[keep]
+
+    def ball(self, queries: np.ndarray, radius: np.ndarray, facing: np.ndarray | None = None):
+        """Every point within ``radius`` (Q,) of each query (Q, 3); with ``facing`` (Q, 3) unit
+        normals (tree built with normals), only points whose normal n_j has n_j . n > 0.
+
+        Returns (query (P,), sorted point index (P,), squared distance (P,)), sorted by query.
+        """
+        if self.count == 0 or len(queries) == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        radius = np.asarray(radius, np.float64)
+        q, leaf, _, _ = self._leaves(queries, radius, facing)
+        return self._points(queries, q, leaf, radius ** 2, facing)
 
     def guess_radius(self, queries: np.ndarray, k: int) -> np.ndarray:
         """A radius holding about k points around each query, from the density of the node
@@ -220,8 +238,13 @@ class KdTree:
         Returns (query (P,), sorted index (P,), squared distance (P,), rank (P,), radius2 (Q,)),
         ranks 0..k-1 per query in ascending distance; radius2 is the squared distance of the
         k-th, or max_radius^2 where fewer than k lie within max_radius (the whole tree's
-        reach where max_radius is infinite).  The radius grows from a density guess, so the
-        work per query stays near k points.
+        reach where max_radius is infinite).
+
+        The radius grows from a density guess.  Within it, the leaves a query meets tell how
+        many points it holds (a leaf's count, times the share of its box's distance range that
+        lies inside): the points are read out to a radius shrunk to hold about SHRINK x k, and
+        only a query that then finds fewer than k reads the rest.  So the work per query stays
+        near k points where the guess is far too big (a bright spot in a dim node).
         """
         queries = np.asarray(queries, np.float64).reshape(-1, 3)
         n = len(queries)
@@ -233,6 +256,7 @@ class KdTree:
         radius = np.minimum(guess, max_radius)
         corner = np.maximum(np.abs(queries - self.lo[0]), np.abs(queries - self.hi[0]))
         reach = np.linalg.norm(corner, axis=1) * (1 + 1e-9) + 1e-300  # a ball this big holds every point
+        counts = np.diff(self.level_bounds(self.depth)).astype(np.float64)
         found_q, found_i, found_d = [], [], []
         pending = np.arange(n)
         radius2 = np.full(n, np.nan)
@@ -240,14 +264,34 @@ class KdTree:
             if len(pending) == 0:
                 break
             done_all = np.zeros(len(pending), bool)
+            grow = np.ones(len(pending))
             # Batches bounded by the expected number of candidate pairs.
             expected = np.cumsum(2.0 * k * (radius[pending] / guess[pending]) ** 2)
             batch = np.floor(expected / PAIRS_PER_BATCH).astype(np.int64)
             cuts = np.flatnonzero(np.diff(batch)) + 1
             for part in np.split(np.arange(len(pending)), cuts):
                 idx = pending[part]
-                q, i, d2 = self.ball(queries[idx], radius[idx], None if facing is None else facing[idx])
+                x = queries[idx]
+                f = None if facing is None else facing[idx]
+                r2 = radius[idx] ** 2
+                lq, leaf, near2, far2 = self._leaves(x, radius[idx], f)
+                inside = np.clip((r2[lq] - near2) / np.maximum(far2 - near2, TINY), 0.0, 1.0)
+                held = np.bincount(lq, counts[leaf] * inside, minlength=len(idx))
+                shrunk2 = r2 * np.minimum(SHRINK * k / np.maximum(held, TINY), 1.0)
+                first = near2 <= shrunk2[lq]
+                q, i, d2 = self._points(x, lq[first], leaf[first], shrunk2, f)
                 have = np.bincount(q, minlength=len(idx))
+                short = (have < k) & (shrunk2 < r2)
+                if np.any(short):  # the shrunk radius held too few: read the rest of the ball
+                    rest = short[lq] & ~first
+                    q2, i2, d22 = self._points(x, lq[rest], leaf[rest], r2, f)
+                    q, i, d2 = np.concatenate([q, q2]), np.concatenate([i, i2]), np.concatenate([d2, d22])
+                    # Points of the leaves read first lying between the two radii.
+                    q3, i3, d23 = self._points(x, lq[short[lq] & first], leaf[short[lq] & first], r2, f)
+                    ring = d23 > shrunk2[q3]
+                    q, i, d2 = (np.concatenate([q, q3[ring]]), np.concatenate([i, i3[ring]]),
+                                np.concatenate([d2, d23[ring]]))
+                    have = np.bincount(q, minlength=len(idx))
                 capped = (radius[idx] >= max_radius) | (radius[idx] >= reach[idx])
                 done = (have >= k) | capped
                 keep = done[q]
@@ -257,13 +301,20 @@ class KdTree:
                 short = done & (have < k)
                 radius2[idx[short]] = max_radius ** 2 if np.isfinite(max_radius) else radius[idx[short]] ** 2
                 done_all[part] = done
+                # Grow by what the ball held: r_k ~ r sqrt(k / held) where density is even.
+                grow[part] = np.clip(np.sqrt(SHRINK * k / np.maximum(have, 1.0)), 2.0, 8.0)
             pending = pending[~done_all]
-            radius[pending] = np.minimum(np.minimum(radius[pending] * (2.0 if attempt < 2 else 4.0), max_radius),
+            grow = grow[~done_all]
+            radius[pending] = np.minimum(np.minimum(radius[pending] * grow, max_radius),
                                          np.maximum(reach[pending], radius[pending]))
         q = np.concatenate(found_q)
         i = np.concatenate(found_i)
         d2 = np.concatenate(found_d)
-        order = np.lexsort((d2, q))
+        # One sort by query, then distance: the key is the query's number plus its distance
+        # over (a little more than) its largest, which lies in [0, 1).
+        top = np.zeros(n)
+        np.maximum.at(top, q, d2)
+        order = np.argsort(q + d2 / np.maximum(top[q] * (1.0 + 1e-9), TINY), kind="stable")
         q, i, d2 = q[order], i[order], d2[order]
         first = np.searchsorted(q, np.arange(n))
         rank = np.arange(len(q)) - first[q]
@@ -554,9 +605,19 @@ class IlluminationCut:
         own (itself first), as CSR arrays: a lookup blends its home node's list."""
         c = len(self.centre)
         self.max_level = max((l for l in range(self.depth + 1) if np.any(self.state[l] == 1)), default=0)
+        # Per node, with one more row of zero weight that pads neighbour lists: centre, normal,
+        # 1 / support^2, 1 / (PLANE x support), and irradiance where resolved (0 where not).
+        pad = lambda a, v: np.concatenate([a, np.full((1,) + a.shape[1:], v, a.dtype)])
+        self._centre = pad(self.centre, 0.0)
+        self._normal = pad(self.normal, 0.0)
+        self._inv_support2 = pad(1.0 / self.support ** 2, 0.0)
+        self._inv_plane = pad(1.0 / (PLANE * self.support), 0.0)
+        self._resolved = pad(self.resolved, True)
+        self._value = pad(np.where(self.resolved[:, None], self.irradiance_values, 0.0), 0.0)
         if c == 0:
-            self.neighbour_start = self.all_start = np.zeros(1, np.int64)
-            self.neighbour_index = self.all_index = np.zeros(0, np.int64)
+            self.all_start = np.zeros(1, np.int64)
+            self.all_index = np.zeros(0, np.int64)
+            self.neighbour_table = np.zeros((0, NEIGHBOURS), np.int64)
             return
         tree = KdTree(self.centre, 4)
         # |c_i - c_j| <= l_i + l_j <= 2 max(l_i, l_j): the larger of the two finds the pair.
@@ -576,9 +637,10 @@ class IlluminationCut:
         self.all_start = np.concatenate([[0], np.cumsum(np.bincount(first, minlength=c))])
         self.all_index = second
         rank = np.arange(len(first)) - np.searchsorted(first, first)
-        first, second = first[rank < NEIGHBOURS], second[rank < NEIGHBOURS]
-        self.neighbour_start = np.concatenate([[0], np.cumsum(np.bincount(first, minlength=c))])
-        self.neighbour_index = second
+        near = rank < NEIGHBOURS
+        # (C, NEIGHBOURS), padded with C: a row of zero weight (``_node``).
+        self.neighbour_table = np.full((c, NEIGHBOURS), c, np.int64)
+        self.neighbour_table[first[near], rank[near]] = second[near]
 
     def home(self, points: np.ndarray) -> np.ndarray:
         """The cut node whose kd-tree cell holds each point: (Q,) index into the cut arrays.
@@ -614,12 +676,27 @@ class IlluminationCut:
         missed = np.zeros(n, bool)
         for start in range(0, n, LOOKUPS_PER_CHUNK):
             sl = slice(start, min(start + LOOKUPS_PER_CHUNK, n))
-            e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], self.neighbour_start,
-                                                       self.neighbour_index)
+            e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], self.neighbour_table[self.home(points[sl])])
+        # A lookup none of its home node's nearest weighs (across a crease from all of them)
+        # tries the home node's full list.
         retry = np.flatnonzero(missed)
-        for start in range(0, len(retry), LOOKUPS_PER_CHUNK):
-            sl = retry[start:start + LOOKUPS_PER_CHUNK]
-            e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], self.all_start, self.all_index)
+        if len(retry):
+            home = self.home(points[retry])
+            length = np.diff(self.all_start)[home]
+            # Tables of lists of about one length (within 2x), LOOKUPS_PER_CHUNK x NEIGHBOURS entries each.
+            octave = np.ceil(np.log2(np.maximum(length, 1))).astype(np.int64)
+            for o in np.unique(octave):
+                group = np.flatnonzero(octave == o)
+                width = int(length[group].max())
+                step = max(1, LOOKUPS_PER_CHUNK * NEIGHBOURS // width)
+                for s in range(0, len(group), step):
+                    part = group[s:s + step]
+                    rows = home[part]
+                    table = np.full((len(part), width), len(self.centre), np.int64)
+                    slot, row = _expand(self.all_start[rows], length[part])
+                    table[row, slot - self.all_start[rows][row]] = self.all_index[slot]
+                    sl = retry[part]
+                    e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], table)
         # No node reaches a lookup whose surface no photon faces (the inside of a closed box,
         # the floor under it): there the k nearest photons would lie beyond the walls.
         e[missed] = 0.0
@@ -627,24 +704,21 @@ class IlluminationCut:
             e[exact] = self.photons.irradiance(points[exact], normals[exact])[0]
         return e, exact
 
-    def _blend(self, x: np.ndarray, nrm: np.ndarray, list_start: np.ndarray, list_index: np.ndarray):
-        n = len(x)
-        home = self.home(x)
-        start = list_start[home]
-        ci, q = _expand(start, list_start[home + 1] - start)
-        ci = list_index[ci]
-        d = x[q] - self.centre[ci]
+    def _blend(self, x: np.ndarray, nrm: np.ndarray, table: np.ndarray):
+        """Radial-basis blend at lookups x (n, 3), normals nrm (n, 3) of the cut nodes in
+        ``table`` (n, W) (padded with the zero-weight row): (E (n, 3), exact (n,), missed (n,))."""
+        d = x[:, None, :] - self._centre[table]
+        normal = self._normal[table]
         # A node stands for its own surface: a lookup off the node's plane (another wall
         # facing the same way, the inside of a box beside it) gets none of its light.
-        off_plane = np.abs(np.einsum("ij,ij->i", d, self.normal[ci])) / (PLANE * self.support[ci])
-        w = (np.maximum(0.0, 1.0 - np.einsum("ij,ij->i", d, d) / self.support[ci] ** 2)
-             * np.maximum(0.0, np.einsum("ij,ij->i", self.normal[ci], nrm[q]))
+        off_plane = np.abs(np.einsum("ijk,ijk->ij", d, normal)) * self._inv_plane[table]
+        w = (np.maximum(0.0, 1.0 - np.einsum("ijk,ijk->ij", d, d) * self._inv_support2[table])
+             * np.maximum(0.0, np.einsum("ijk,ik->ij", normal, nrm))
              * np.maximum(0.0, 1.0 - off_plane))
-        ok = self.resolved[ci]
-        exact = np.zeros(n, bool)
-        exact[q[(~ok) & (w > 0)]] = True
-        reached = np.bincount(q, w, minlength=n) > 0
-        w = np.where(ok, w, 0.0)
-        weight = np.bincount(q, w, minlength=n)
-        value = np.stack([np.bincount(q, w * self.irradiance_values[ci, c], minlength=n) for c in range(3)], axis=1)
-        return value / np.maximum(weight, TINY)[:, None], exact, ~reached
+        reached = w > 0
+        exact = np.any(reached & ~self._resolved[table], axis=1)
+        missed = ~np.any(reached, axis=1)
+        w = np.where(self._resolved[table], w, 0.0)
+        weight = w.sum(axis=1)
+        value = np.einsum("ij,ijk->ik", w, self._value[table])
+        return value / np.maximum(weight, TINY)[:, None], exact, missed

@@ -240,6 +240,43 @@ def test_photons_are_allocated_by_flux_and_lights_that_reach_nothing_get_none():
     assert [x.name for x in emission.skipped] == ["away"]
 
 
+def test_kd_tree_nearest_is_the_brute_force_k_nearest():
+    """The k nearest facing points, their distances and ranks, and r_k equal a brute-force
+    search: on a plane, in a corner (a wall meets a floor: half the points face away), in a
+    spot 30x denser than its node (the density guess far too big), at a query on a face
+    that few points face (its r_k many times the guess), and with a maximum radius."""
+    from kernels.cut import KdTree
+
+    rng = np.random.default_rng(7)
+    floor = np.column_stack([rng.random(20_000), rng.random(20_000), np.zeros(20_000)])
+    wall = np.column_stack([np.zeros(6_000), rng.random(6_000), rng.random(6_000)])
+    spot = np.column_stack([0.7 + 0.02 * rng.random(3_000), 0.7 + 0.02 * rng.random(3_000), np.zeros(3_000)])
+    side = np.column_stack([rng.random(40), np.zeros(40), 0.02 * rng.random(40)])  # a thin strip facing -y
+    points = np.concatenate([floor, wall, spot, side])
+    normals = np.concatenate([np.tile([0.0, 0.0, 1.0], (20_000, 1)), np.tile([1.0, 0.0, 0.0], (6_000, 1)),
+                              np.tile([0.0, 0.0, 1.0], (3_000, 1)), np.tile([0.0, -1.0, 0.0], (40, 1))])
+    tree = KdTree(points, 16, normals=normals)
+    queries = np.array([[0.5, 0.5, 0.0], [0.0, 0.3, 0.0], [0.001, 0.6, 0.3], [0.71, 0.71, 0.0], [0.3, 0.0, 0.01]])
+    facing = np.array([[0, 0, 1.0], [0, 0, 1.0], [1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    for k, max_radius in ((25, np.inf), (200, np.inf), (60, 0.05)):
+        q, i, d2, rank, radius2 = tree.nearest(queries, k, facing, max_radius)
+        for j in range(len(queries)):
+            faces = np.flatnonzero(tree.sorted_normals @ facing[j] > 0)
+            dist2 = np.sum((tree.sorted_points[faces] - queries[j]) ** 2, axis=1)
+            order = np.argsort(dist2, kind="stable")
+            want = order[dist2[order] <= max_radius ** 2][:k]
+            mine = q == j
+            np.testing.assert_allclose(d2[mine], dist2[want], rtol=1e-12)
+            np.testing.assert_array_equal(rank[mine], np.arange(len(want)))
+            assert set(i[mine]) == set(faces[want]) or len(set(dist2[want])) < len(want)
+            expected = dist2[want[-1]] if len(want) == k else max_radius ** 2
+            if np.isfinite(expected):
+                assert radius2[j] == pytest.approx(expected, rel=1e-12)
+    # The strip's 40 points are all the -y facing ones: a k of 60 finds them all.
+    q, i, d2, rank, radius2 = tree.nearest(queries[4:], 60, facing[4:])
+    assert len(q) == 40
+
+
 def test_cut_with_threshold_zero_is_the_full_photon_estimate():
     """Threshold 0 accepts no approximation, so every lookup is the exact k-nearest estimate.
     Looser thresholds need a tenth of the exact estimates and, blending nodes, are no noisier
