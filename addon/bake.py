@@ -107,6 +107,13 @@ class BakeJob:
         self.warnings += warnings
         if not self.targets:
             raise BakeError("nothing to bake: no visible mesh object is included in the bake")
+        glossy = snapshot.glossy_layers(self.targets + self.casters) if self.settings.bounces > 0 else []
+        if glossy:
+            shown = ", ".join(glossy[:5]) + (f" and {len(glossy) - 5} more" if len(glossy) > 5 else "")
+            self.warnings.append(f"{shown}: a specular layer (Specular IOR Level, Metallic, Transmission or "
+                                 "Coat above 0); indirect light bounces off them diffusely with their Base "
+                                 "Color, a few per cent brighter than Cycles (Roughness 1 and Specular IOR "
+                                 "Level 0 match it)")
         self.originals = []
         for ob in self.targets:
             snap, loops = snapshot.original_mesh(ob, self.uv_name, ob.zenith.resolution_scale)

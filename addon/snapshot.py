@@ -99,6 +99,29 @@ def material_colors(ob, material_index):
     return albedo[index], emission[index]
 
 
+def glossy_layers(objects) -> list[str]:
+    """Names of the Principled BSDF materials of ``objects`` that reflect part of their light
+    by a specular layer (Specular IOR Level, Metallic, Transmission or Coat above 0).  Zenith
+    bounces light off every surface diffusely with its Base Color; Cycles takes the layer's
+    share out of the diffuse light (measured on the demo level: indirect 4.6% darker than with
+    Roughness 1 and Specular IOR Level 0, where Zenith matches it to 0.8%)."""
+    names = []
+    for ob in objects:
+        for slot in ob.material_slots:
+            mat = slot.material
+            if mat is None or mat.node_tree is None or mat.name in names:
+                continue
+            for node in mat.node_tree.nodes:
+                if node.bl_idname != "ShaderNodeBsdfPrincipled":
+                    continue
+                inputs = node.inputs
+                if any(name in inputs and inputs[name].default_value > 0 for name in
+                       ("Specular IOR Level", "Metallic", "Transmission Weight", "Coat Weight")):
+                    names.append(mat.name)
+                break
+    return names
+
+
 def original_mesh(ob, uv_name, scale):
     """Snapshot of the object's own mesh (no modifiers), for the UV layout."""
     mesh = ob.data

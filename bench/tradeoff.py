@@ -113,11 +113,14 @@ def window_room():
 
 
 def level():
+    """The demo level, 2 x 2 blocks, its materials pure diffuse (Roughness 1, Specular IOR
+    Level 0: Zenith bounces light diffusely, and the default Principled BSDF's specular layer
+    would make Cycles' indirect 4.6% darker, a bias no sample count removes)."""
     import bpy
 
     import level as demo
 
-    demo.build(2, 0)
+    demo.build(2, 0, diffuse=True)
     return [o for o in bpy.context.scene.objects if o.type == "MESH"], 4.0
 
 
@@ -128,11 +131,24 @@ def level_380k():
 
     import level as demo
 
-    demo.build(2, 4)
+    demo.build(2, 4, diffuse=True)
     return [o for o in bpy.context.scene.objects if o.type == "MESH"], 4.0
 
 
 SCENES = {"cornell": cornell_box, "window": window_room, "level": level, "level_380k": level_380k}
+
+
+def material_inputs(objects):
+    """Every unlinked input value of the objects' material nodes, for the reference's key."""
+    values = []
+    for mat in sorted({s.material for o in objects for s in o.material_slots if s.material}, key=lambda m: m.name):
+        for node in sorted(mat.node_tree.nodes, key=lambda n: n.name):
+            for socket in node.inputs:
+                value = getattr(socket, "default_value", None)
+                if value is not None and not socket.is_linked:
+                    values.append((mat.name, node.name, socket.identifier,
+                                   tuple(value) if hasattr(value, "__len__") else value))
+    return values
 
 
 def main():
@@ -185,9 +201,9 @@ def main():
         mask = erode(object_texels(objects, "Lightmap", width, height), 1)
         uv = np.concatenate([np.array([l.uv[:] for l in o.data.uv_layers["Lightmap"].data]).ravel()
                              for o in objects])
-        # The key holds everything the reference depends on: UVs, lights, emission, geometry.
+        # The key holds everything the reference depends on: UVs, lights, materials, geometry.
         lights = [(o.data.type, o.data.energy, tuple(o.data.color), [tuple(r) for r in o.matrix_world])
-                  for o in scene.objects if o.type == "LIGHT"]
+                  for o in scene.objects if o.type == "LIGHT"] + material_inputs(objects)
         geometry = np.concatenate([np.array([v.co[:] for v in o.data.vertices]).ravel() for o in scene.objects
                                    if o.type == "MESH"])
         reference_samples = references.get(name, default_reference)

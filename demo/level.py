@@ -15,7 +15,7 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def build(scale=1, subdivisions=0):
+def build(scale=1, subdivisions=0, diffuse=False):
     import bpy
 
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -25,6 +25,9 @@ def build(scale=1, subdivisions=0):
         m = bpy.data.materials.new(name)
         m.use_nodes = True
         m.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*color, 1)
+        if diffuse:  # no specular layer: light bounces off diffusely only, as Zenith models it
+            m.node_tree.nodes["Principled BSDF"].inputs["Roughness"].default_value = 1.0
+            m.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
         mats[name] = m
 
     def add(kind, size, loc, mat, rot=(0, 0, 0)):

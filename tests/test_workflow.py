@@ -237,3 +237,31 @@ def test_command_line_fails_with_one_line_reasons(tmp_path):
     assert missing.stderr.strip().splitlines()[-1] == f"zenith: error: {tmp_path / 'nope.blend'}: no such .blend file"
     bad = run_cli("bake", str(tmp_path / "nope.blend"), "--preset", "ultra", cwd=tmp_path)
     assert bad.returncode != 0 and "invalid choice" in bad.stderr.strip().splitlines()[-1]
+
+
+def test_glossy_principled_materials_are_named_in_a_warning_when_light_bounces(zenith, empty_scene, tmp_path):
+    """Zenith bounces light diffusely with the Base Color; a Principled BSDF with a specular
+    layer (Blender's default: Specular IOR Level 0.5) bounces less diffuse light in Cycles
+    (the level's indirect: 4.6% brighter in Zenith), so a bake with bounces says which
+    materials those are; pure diffuse ones (the tests' scenes) and direct-only bakes do not."""
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    small_room()
+    add_light("POINT")
+    glossy = bpy.data.materials.new("Varnish")
+    glossy.use_nodes = True
+    metal = bpy.data.materials.new("Brass")
+    metal.use_nodes = True
+    metal.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
+    metal.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    box("Table", (1, 1, 0.1), (0, -1, 0.9), material=glossy)
+    box("Lamp Base", (0.2, 0.2, 0.2), (0, -1, 1.05), material=metal)
+
+    def warnings(bounces):
+        job = BakeJob(bpy.context, "draft", str(tmp_path), bounces=bounces)
+        job.gather()
+        return [w for w in job.warnings if "specular layer" in w]
+
+    found = warnings(2)
+    assert len(found) == 1 and "Varnish" in found[0] and "Brass" in found[0] and "Room" not in found[0]
+    assert warnings(0) == []
