@@ -11,14 +11,15 @@ from ..kernels import atmosphere as atmosphere_model
 from ..kernels import skylight as sky_model
 
 # Measured by bench/tradeoff.py (3 bounces, relative RMSE of the best 98% of texels against a
-# converged Cycles bake; README "Indirect light"): shown in the preset menu's tooltips.
+# converged Cycles bake, the demo level with diffuse materials; README "Indirect light"): shown
+# in the preset menu's tooltips.
 PRESETS = (
-    ("draft", "Draft", "8 shadow rays, EVSM sun shadows, 100k photons. Measured: demo level 5.8 s at 9.1% "
-     "error, Cornell box 2.1 s at 4.7%"),
-    ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 12.8 s at 4.8% error, "
-     "Cornell box 6.1 s at 2.5%"),
-    ("production", "Production", "128 shadow rays, 1M photons. Measured: demo level 48 s at 4.2% error, "
-     "Cornell box 27.8 s at 1.4%"),
+    ("draft", "Draft", "8 shadow rays, EVSM sun shadows, 100k photons. Measured: demo level 4.6 s at 7.9% "
+     "error, Cornell box 1.5 s at 4.7%"),
+    ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 7.9 s at 3.9% error, "
+     "Cornell box 3.6 s at 2.4%"),
+    ("production", "Production", "128 shadow rays, 1M photons. Measured: demo level 24.6 s at 2.6% error, "
+     "Cornell box 15.9 s at 1.4%"),
 )
 
 

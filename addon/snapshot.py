@@ -103,8 +103,8 @@ def glossy_layers(objects) -> list[str]:
     """Names of the Principled BSDF materials of ``objects`` that reflect part of their light
     by a specular layer (Specular IOR Level, Metallic, Transmission or Coat above 0).  Zenith
     bounces light off every surface diffusely with its Base Color; Cycles takes the layer's
-    share out of the diffuse light (measured on the demo level: indirect 4.6% darker than with
-    Roughness 1 and Specular IOR Level 0, where Zenith matches it to 0.8%)."""
+    share out of the diffuse light (measured on the demo level: Zenith's indirect 4.6% brighter
+    than Cycles'; with Roughness 1 and Specular IOR Level 0 the bake is within 0.3% of Cycles)."""
     names = []
     for ob in objects:
         for slot in ob.material_slots:
