@@ -45,7 +45,8 @@ def surface_area(tree: KdTree) -> float:
 
 def geometric_distance(x, n, centre, centre_normal, alpha):
     """Wang et al. 2009's variation between shading points: alpha |x - x_k| + sqrt(2 - 2 n . n_k)."""
-    d = np.linalg.norm(x - centre, axis=1)
+    diff = x - centre
+    d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     return alpha * d + np.sqrt(np.clip(2.0 - 2.0 * np.einsum("ij,ij->i", n, centre_normal), 0.0, None))
 
 
@@ -217,7 +218,8 @@ class Records:
 
 def ward_error(x, n, position, normal, radius):
     """Ward 1988's error of using a record at x: |x - x_i| / R_i + sqrt(1 - n . n_i)."""
-    d = np.linalg.norm(x - position, axis=1)
+    diff = x - position
+    d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
     return d / radius + np.sqrt(np.clip(1.0 - np.einsum("ij,ij->i", n, normal), 0.0, None)), d
 
 
@@ -270,7 +272,7 @@ class Blend:
                 start = start + self.geometric[texel[far]] * lift
                 end = records.position[r[far]] + records.geometric[r[far]] * lift
                 seg = end - start
-                length = np.linalg.norm(seg, axis=1)
+                length = np.sqrt(np.einsum("ij,ij->i", seg, seg))
                 blocked = self.tracer.occluded(start, seg / np.maximum(length, 1e-300)[:, None], length)
                 self.visibility_rays += len(start)
                 keep = np.ones(len(r), bool)
