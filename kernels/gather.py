@@ -258,7 +258,10 @@ class Blend:
         batch = np.floor(estimate / PAIRS_PER_CHUNK).astype(np.int64)
         scalar_value = records.value.mean(axis=1)
         for part in np.split(np.arange(len(records)), np.flatnonzero(np.diff(batch)) + 1):
-            r, i, _ = self.tree.ball(records.position[part], reach[part])
+            # A texel facing away from a record (n . n_i <= 0) has Ward's error >= 1 > a: the
+            # tree's boxes of normals skip its leaves.
+            r, i, _ = self.tree.ball(records.position[part], reach[part],
+                                     records.normal[part] if a_max <= 1 else None)
             r = part[r]
             texel = self.tree.order[i]
             eps, dist = ward_error(self.points[texel], self.normals[texel], records.position[r],
@@ -345,7 +348,7 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
              "refined texels": [], "records": 0, "seconds": {"interpolation": 0.0}}
     if n == 0:
         return np.zeros((0, 3)), stats
-    tree = KdTree(points, 8)
+    tree = KdTree(points, 8, normals=normals)
     area = max(surface_area(tree), 1e-300)
     blend = Blend(tracer, tree, points, normals, geo, accuracy, area / n)
     records = Records.empty()

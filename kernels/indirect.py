@@ -41,9 +41,9 @@ from .scene import BakeError, BakeSettings
 PRESETS = {
     # bench/indirect_kernels.py, 4 bounces, 2 cores: seconds and RMS error against the closed
     # forms for 41k texels in a sphere (point light) / 58k texels in an emissive room:
-    # draft 0.9 s 0.7% / 0.9 s 1.2%; preview 2.2 s 0.4% / 2.5 s 0.8%; production 7.5 s 0.2% /
-    # 8.5 s 0.6%.  The 2009 talk's size (253k triangles, 12 lights, 700k photons, 500k texels)
-    # bakes at preview in 33 s and 2.2 GB peak (--scale).
+    # draft 0.7 s 0.7% / 0.8 s 1.2%; preview 1.9 s 0.4% / 2.4 s 0.8%; production 6.8 s 0.2% /
+    # 7.9 s 0.6%.  The 2009 talk's size (253k triangles, 12 lights, 700k photons, 500k texels)
+    # bakes at preview in 26 s and 0.9 GB peak (--scale).
     "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, clusters=400,
                   gather_rays=64, accuracy=0.4, refine_levels=1, direct_at_hits="photons", shadow_samples=1),
     "preview": dict(photons=300_000, photons_per_estimate=100, cut_threshold=0.2, clusters=1500,
