@@ -183,9 +183,13 @@ class Footprint:
         """Sample positions (S, m, 3) float32 and weights (S, m) float32 of texels ``sl``.
 
         points: (m, 3) their sample points.  u: (S, m, 2) in [0, 1), stratified over the
-        square.  Samples outside the triangle get weight 0; the rest S / (number inside),
-        so the weighted mean over S is the mean over the covered part.  A texel with no
-        sample inside keeps all S at its sample point.
+        square.  A sample outside the triangle takes the position of one inside it, spread
+        evenly over them (Cycles' bake draws a new jitter there), so every ray still counts:
+        where a triangle covers a quarter of a texel's square (a subdivided face) the rays
+        are not cut to a quarter.  The positions stay the inside ones, each used once or
+        twice alike, so the mean over S is the mean over the covered part.  A texel with
+        no sample inside keeps all S at its sample point.  Weights: (S, m) ones, kept for
+        callers that weigh samples.
         """
         o = (u - np.float32(0.5)).astype(np.float32)
         step, bary_step, bary0 = self.step[sl], self.bary_step[sl], self.bary[sl]
@@ -202,13 +206,21 @@ class Footprint:
             inside = np.all(bary >= 0, axis=-1)
             count = inside.sum(axis=0)
             none = count == 0
-            inside[:, none] = True
+            # Sample indices, the inside ones first (in their own order), per texel.
+            order = np.argsort(~inside, axis=0, kind="stable")
+            rank = np.arange(len(u))[:, None]
+            failed = rank >= count[None]
+            outside = np.maximum(len(u) - count, 1)[None]
+            source = np.where(failed, ((rank - count[None]) * count[None]) // outside, rank)
+            picked = np.take_along_axis(order, np.minimum(source, len(u) - 1), axis=0)
+            filled = np.take_along_axis(op, picked[..., None], axis=0)
+            back = np.empty_like(op)
+            np.put_along_axis(back, order[..., None], filled, axis=0)
+            op = back
             op[:, none] = 0
             o[:, partial] = op
             shift = shift.copy()
             shift[partial[none]] = 0
-            weight[:, partial] = inside * (np.float32(len(u)) / np.maximum(np.where(none, len(u), count), 1)
-                                           ).astype(np.float32)
         positions = (points.astype(np.float32)[None] + shift[None]
                      + o[..., :1] * step[None, :, 0] + o[..., 1:] * step[None, :, 1])
         return positions, weight

@@ -63,10 +63,11 @@ def test_seam_stitching_makes_both_sides_agree():
 
 def test_footprint_samples_stay_inside_their_triangle_and_average_the_covered_square():
     """A texel whose footprint square (FOOTPRINT_WIDTH texels across its centre) straddles its
-    triangle's edge keeps only samples inside the triangle, weighted to average over the
-    covered part: a right triangle x + y < 4.1 texels; the texel at (1, 2) has its square
-    [1.25, 1.75] x [2.25, 2.75] cut by the diagonal, so the weighted samples' mean position is
-    the centroid of the square below the line."""
+    triangle's edge keeps every sample inside the triangle and averages over the covered
+    part: a right triangle x + y < 4.1 texels; the texel at (1, 2) has its square
+    [1.25, 1.75] x [2.25, 2.75] cut by the diagonal, so the samples' mean position is the
+    centroid of the square below the line.  The samples that fell outside take the positions
+    of inside ones (each inside position used once or twice), so no ray is lost."""
     tri = np.array([[[0.0, 0.0], [4.1, 0.0], [0.0, 4.1]]], np.float32)
     world = np.array([[[0, 0, 0], [4.1, 0, 0], [0, 4.1, 0]]], float)  # one metre per texel
     cover = texels.rasterize(tri, 8, 8)
@@ -83,4 +84,6 @@ def test_footprint_samples_stay_inside_their_triangle_and_average_the_covered_sq
     x, y = np.meshgrid(1.25 + 0.5 * g / 64, 2.25 + 0.5 * g / 64)
     below = x + y < 4.1
     np.testing.assert_allclose((p * w[:, None]).mean(axis=0)[:2], [x[below].mean(), y[below].mean()], atol=2e-3)
-    assert inside.mean() == pytest.approx(below.mean(), abs=1e-9)
+    assert inside.all()
+    positions_used, uses = np.unique(np.round(p[:, :2], 5), axis=0, return_counts=True)
+    assert len(positions_used) == below.sum() and set(uses) == {1, 2}
