@@ -14,12 +14,12 @@ from ..kernels import skylight as sky_model
 # converged Cycles bake, the demo level with diffuse materials; README "Indirect light"): shown
 # in the preset menu's tooltips.
 PRESETS = (
-    ("draft", "Draft", "8 shadow rays, EVSM sun shadows, 100k photons. Measured: demo level 4.5 s at 7.9% "
-     "error, Cornell box 1.1 s at 4.7%"),
-    ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 6.8 s at 3.9% error, "
-     "Cornell box 3.3 s at 2.4%"),
-    ("production", "Production", "128 shadow rays, 1M photons. Measured: demo level 22 s at 2.6% error, "
-     "Cornell box 13.3 s at 1.4%"),
+    ("draft", "Draft", "8 shadow rays, EVSM sun shadows, 100k photons. Measured: demo level 4.7 s at 7.9% "
+     "error, Cornell box 1.3 s at 4.7%"),
+    ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 8.1 s at 3.9% error, "
+     "Cornell box 3.5 s at 2.4%"),
+    ("production", "Production", "128 shadow rays, 1M photons. Measured: demo level 26 s at 2.6% error, "
+     "Cornell box 16 s at 1.4%"),
 )
 
 
