@@ -260,7 +260,7 @@ class KdTree:
         found_q, found_i, found_d = [], [], []
         pending = np.arange(n)
         radius2 = np.full(n, np.nan)
-        for attempt in range(64):
+        for _ in range(64):
             if len(pending) == 0:
                 break
             done_all = np.zeros(len(pending), bool)
@@ -602,12 +602,15 @@ class IlluminationCut:
 
     def _neighbours(self):
         """For every cut node, the NEIGHBOURS nearest cut nodes whose support sphere meets its
-        own (itself first), as CSR arrays: a lookup blends its home node's list."""
+        own (itself first), as a padded (C, NEIGHBOURS) table, and all of them as CSR arrays:
+        a lookup blends its home node's row, and the full list where that row misses it."""
         c = len(self.centre)
         self.max_level = max((l for l in range(self.depth + 1) if np.any(self.state[l] == 1)), default=0)
         # Per node, with one more row of zero weight that pads neighbour lists: centre, normal,
         # 1 / support^2, 1 / (PLANE x support), and irradiance where resolved (0 where not).
-        pad = lambda a, v: np.concatenate([a, np.full((1,) + a.shape[1:], v, a.dtype)])
+        def pad(a, v):
+            return np.concatenate([a, np.full((1,) + a.shape[1:], v, a.dtype)])
+
         self._centre = pad(self.centre, 0.0)
         self._normal = pad(self.normal, 0.0)
         self._inv_support2 = pad(1.0 / self.support ** 2, 0.0)
@@ -638,7 +641,7 @@ class IlluminationCut:
         self.all_index = second
         rank = np.arange(len(first)) - np.searchsorted(first, first)
         near = rank < NEIGHBOURS
-        # (C, NEIGHBOURS), padded with C: a row of zero weight (``_node``).
+        # (C, NEIGHBOURS), padded with C: the zero-weight row of ``_centre`` and the others.
         self.neighbour_table = np.full((c, NEIGHBOURS), c, np.int64)
         self.neighbour_table[first[near], rank[near]] = second[near]
 
@@ -676,7 +679,8 @@ class IlluminationCut:
         missed = np.zeros(n, bool)
         for start in range(0, n, LOOKUPS_PER_CHUNK):
             sl = slice(start, min(start + LOOKUPS_PER_CHUNK, n))
-            e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], self.neighbour_table[self.home(points[sl])])
+            table = self.neighbour_table[self.home(points[sl])]
+            e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], table)
         # A lookup none of its home node's nearest weighs (across a crease from all of them)
         # tries the home node's full list.
         retry = np.flatnonzero(missed)
