@@ -103,18 +103,21 @@ class Coverage:
 def rasterize(uv_px: np.ndarray, width: int, height: int) -> Coverage:
     """Conservative coverage of (T, 3, 2) texel-space triangles on a width x height page."""
     texels, tris, barys, scores = [], [], [], []
+    corners = uv_px.astype(np.float64)
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    # An edge function's value grows by |ex| + |ey| per texel: half of that
+    # reaches the texel's corner, so the texel square touches the triangle.
+    reach = 0.5 * np.stack([np.abs(c - b).sum(axis=1), np.abs(a - c).sum(axis=1), np.abs(b - a).sum(axis=1)],
+                           axis=1)
+    box_lo, box_hi = uv_px.min(axis=1), uv_px.max(axis=1)
     for tri, x, y in _candidates(uv_px, width, height, 1.0):
         w, area = _barycentric(uv_px, tri, x, y)
         ok = np.abs(area) > 1e-12
         sign = np.sign(area)[:, None]
         ws = w * sign  # positive inside for either winding
-        a, b, c = uv_px[tri, 0].astype(np.float64), uv_px[tri, 1].astype(np.float64), uv_px[tri, 2].astype(np.float64)
-        # An edge function's value grows by |ex| + |ey| per texel: half of that
-        # reaches the texel's corner, so the texel square touches the triangle.
-        grow = 0.5 * np.stack([
-            np.abs(c - b).sum(axis=1), np.abs(a - c).sum(axis=1), np.abs(b - a).sum(axis=1)], axis=1)
-        lo = uv_px[tri].min(axis=1)
-        hi = uv_px[tri].max(axis=1)
+        grow = reach[tri]
+        lo = box_lo[tri]
+        hi = box_hi[tri]
         # Edge tests alone over-reach at sharp corners; the bounding box clips them.
         in_box = (x + 1 > lo[:, 0]) & (x < hi[:, 0]) & (y + 1 > lo[:, 1]) & (y < hi[:, 1])
         touch = ok & in_box & np.all(ws >= -grow, axis=1)
