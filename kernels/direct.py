@@ -227,11 +227,11 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             slack = 0.5 * (np.linalg.norm(step[:, 0], axis=1) + np.linalg.norm(step[:, 1], axis=1))
             slack += np.linalg.norm(footprint.shift[sl], axis=1)
         def positions(index, count, samples):
-            """Sample positions and weights of the chunk's `count` texels `index` (local), or
-            their sample points alone for a hard light or without footprints."""
+            """Sample positions of the chunk's `count` texels `index` (local), or their sample
+            points alone for a hard light or without footprints."""
             points = origin32[index]
             if not (spread and samples > 1):
-                return points, None
+                return points
             # The footprint sequence, Cranley-Patterson rotated per texel.
             at_steps = (np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(FOOTPRINT_SEQUENCE,
                                                                                           np.float32)
@@ -257,13 +257,13 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             # (S, count, 2): the R2 sequence, Cranley-Patterson rotated per texel.
             steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
             u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
-            at, weight = positions(index, count, samples)
+            at = positions(index, count, samples)
             if light is emitters:
                 pick = np.mod(local_rng.random(m, np.float32)[None]
                               + ((np.arange(samples, dtype=np.float32) + 0.5) / samples)[:, None], 1.0)
-                total += _emitter_batch(tracer, at, nrm32, emitters, u, pick, weight)
+                total += _emitter_batch(tracer, at, nrm32, emitters, u, pick)
             else:
-                total[index] += _light_batch(tracer, at, nrm32[index], light, u, weight)
+                total[index] += _light_batch(tracer, at, nrm32[index], light, u)
         result[sl] = (total * INV_PI).astype(np.float32)
         with lock:
             done[0] += m * sum(s for _, s in jobs)
@@ -317,16 +317,14 @@ def _visible(tracer, origin, d, distance, active, casts=True):
     return active & ~blocked
 
 
-def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, weight=None) -> np.ndarray:
+def _light_batch(tracer, origin, nrm, light: LightSnapshot, u) -> np.ndarray:
     """Mean irradiance over S samples per texel, (m, 3) W/m^2.
 
     origin: (m, 3) float32, or (S, m, 3) one per sample.  nrm: (m, 3) float32.
-    u: (S, m, 2) float32.  weight: (S, m) per-sample weights (0: no ray), or None.
+    u: (S, m, 2) float32.
     """
     power = np.asarray(light.power, np.float64)
     f32 = np.float32
-    w = np.float32(1) if weight is None else weight
-    on = True if weight is None else weight > 0
     if light.kind == "SUN":
         to_sun = -np.asarray(light.direction, np.float32)
         if light.sun_angle > 0:
@@ -338,8 +336,8 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, weight=None) -> n
         else:
             d = np.broadcast_to(to_sun, u.shape[:-1] + (3,))
         cos_r = np.einsum("smk,mk->sm", d, nrm)
-        lit = _visible(tracer, origin, d, f32(3e38), (cos_r > 0) & on, light.casts_shadows)
-        return (np.where(lit, cos_r, 0) * w).mean(axis=0)[:, None].astype(np.float64) * power[None]
+        lit = _visible(tracer, origin, d, f32(3e38), cos_r > 0, light.casts_shadows)
+        return np.where(lit, cos_r, 0).mean(axis=0)[:, None].astype(np.float64) * power[None]
 
     o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
     if light.kind in ("POINT", "SPOT"):
@@ -366,7 +364,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, weight=None) -> n
             radiance = power / (4 * np.pi)
             solid = 1.0 / np.maximum(dist.astype(np.float64) ** 2, 1e-300)
         cos_r = np.einsum("smk,mk->sm", d, nrm)
-        factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * solid * w
+        factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * solid
         if light.kind == "SPOT":
             factor = factor * spot_attenuation(light, -d.reshape(-1, 3)).reshape(factor.shape)
         lit = _visible(tracer, origin, d, t_hit * f32(1 - 1e-5), factor > 0, light.casts_shadows)
@@ -380,18 +378,17 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, weight=None) -> n
     d = to_light / np.maximum(dist, f32(1e-30))[..., None]
     cos_r = np.einsum("smk,mk->sm", d, nrm)
     cos_l = -(d @ np.asarray(light.direction, np.float32))
-    active = (cos_r > 0) & (cos_l > 0) & on
+    active = (cos_r > 0) & (cos_l > 0)
     lit = _visible(tracer, origin, d, dist * f32(1 - 1e-5), active, light.casts_shadows)
-    geometry = np.where(lit, cos_r * cos_l / np.maximum(dist2, f32(1e-30)) * w, 0).astype(np.float64)
+    geometry = np.where(lit, cos_r * cos_l / np.maximum(dist2, f32(1e-30)), 0).astype(np.float64)
     geometry = geometry * spread_attenuation(light, np.clip(cos_l, 0, 1).astype(np.float64))
     return (geometry.mean(axis=0) * light_area(light))[:, None] * area_light_radiance(light)[None]
 
 
-def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, weight=None) -> np.ndarray:
+def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.ndarray:
     """Mean irradiance (m, 3) from S samples of the emissive triangles, u (S, m, 2).
 
-    origin: (m, 3), or (S, m, 3) one per sample; weight: (S, m) per-sample weights
-    (0: no ray), or None.
+    origin: (m, 3), or (S, m, 3) one per sample.
 
     Emitters in the tracer are sampled two ways, combined by Veach's balance
     heuristic (Veach & Guibas 1995): points on the emitters by area, and
@@ -399,7 +396,6 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, weight=No
     the bright patch of an emitter a texel almost touches (a lamp flush under
     a ceiling); the hemisphere rays catch it.
     """
-    w_s = 1.0 if weight is None else weight.astype(np.float64)
     x, ln, radiance, pdf, _ = emitters.sample(u, pick)
     to_light = x - (origin if origin.ndim == 3 else origin[None])
     dist2 = np.einsum("smk,smk->sm", to_light, to_light)
@@ -408,12 +404,10 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, weight=No
     cos_r = np.einsum("smk,mk->sm", d, nrm)
     cos_l = np.abs(np.einsum("smk,smk->sm", ln.astype(np.float32), d))
     active = (cos_r > 0) & (cos_l > 0) & (dist > 0)
-    if weight is not None:
-        active &= weight > 0
     # Stop short of the emitter so it does not shadow itself.
     stop = dist - 2 * tracer.offset(x.reshape(-1, 3)).reshape(dist.shape)
     lit = _visible(tracer, origin, d, np.maximum(stop, 0), active)
-    g = np.where(lit, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, 1e-300) * w_s
+    g = np.where(lit, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, 1e-300)
     if not emitters.traced:
         return (g[..., None] * radiance).mean(axis=0)
     # Balance weight of the area strategy: p_light / (p_light + p_cosine), both per solid angle.
@@ -433,8 +427,7 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, weight=No
          + b_axis.astype(np.float32)[None] * (r * np.sin(phi))[..., None] + nrm[None] * z[..., None])
     samples = w.shape[0]
     o = np.broadcast_to(origin, w.shape).reshape(-1, 3)
-    far = None if weight is None else np.where(weight > 0, np.float32(3e38), np.float32(0)).reshape(-1)
-    t_hit, prim = tracer.intersect(o, w.reshape(-1, 3), far, serial=True)
+    t_hit, prim = tracer.intersect(o, w.reshape(-1, 3), None, serial=True)
     index = emitters.of_primitive(prim, len(tracer.triangles)).reshape(samples, -1)
     hit = index >= 0
     if np.any(hit):
@@ -443,6 +436,6 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, weight=No
         t2 = t_hit.reshape(samples, -1).astype(np.float64) ** 2
         p_light = emitters.area_pdf(k) * t2 / np.maximum(cos_e, 1e-12)
         p_cos = z.astype(np.float64) / np.pi  # cos / pi for the sampled direction
-        mis = np.where(hit, np.pi * p_cos / np.maximum(p_light + p_cos, 1e-300), 0.0) * w_s
+        mis = np.where(hit, np.pi * p_cos / np.maximum(p_light + p_cos, 1e-300), 0.0)
         total = total + (mis[..., None] * emitters.radiance[k]).mean(axis=0)
     return total

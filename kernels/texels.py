@@ -183,7 +183,7 @@ class Footprint:
                            for f in ("step", "shift", "bary", "bary_step")))
 
     def sample(self, sl, points: np.ndarray, u: np.ndarray):
-        """Sample positions (S, m, 3) float32 and weights (S, m) float32 of texels ``sl``.
+        """Sample positions (S, m, 3) float32 of texels ``sl``, all of equal weight.
 
         points: (m, 3) their sample points.  u: (S, m, 2) in [0, 1), stratified over the
         square.  A sample outside the triangle takes the position of one inside it, spread
@@ -191,13 +191,11 @@ class Footprint:
         where a triangle covers a quarter of a texel's square (a subdivided face) the rays
         are not cut to a quarter.  The positions stay the inside ones, each used once or
         twice alike, so the mean over S is the mean over the covered part.  A texel with
-        no sample inside keeps all S at its sample point.  Weights: (S, m) ones, kept for
-        callers that weigh samples.
+        no sample inside keeps all S at its sample point.
         """
         o = (u - np.float32(0.5)).astype(np.float32)
         step, bary_step, bary0 = self.step[sl], self.bary_step[sl], self.bary[sl]
         shift = self.shift[sl]
-        weight = np.ones(o.shape[:2], np.float32)
         # Barycentrics are affine over the square: it lies inside the triangle when its four
         # corners do, and then every sample counts alike (most texels); only the others are tested.
         reach = 0.5 * (np.abs(bary_step[:, 0]) + np.abs(bary_step[:, 1]))
@@ -226,7 +224,7 @@ class Footprint:
             shift[partial[none]] = 0
         positions = (points.astype(np.float32)[None] + shift[None]
                      + o[..., :1] * step[None, :, 0] + o[..., 1:] * step[None, :, 1])
-        return positions, weight
+        return positions
 
 
 def texel_footprint(uv_px: np.ndarray, positions_world: np.ndarray, cover: Coverage) -> Footprint:

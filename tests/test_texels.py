@@ -1,7 +1,6 @@
 """Texel coverage and sample placement (kernels only)."""
 
 import numpy as np
-import pytest
 
 from kernels import post, texels
 from kernels.raytrace import Tracer
@@ -76,14 +75,11 @@ def test_footprint_samples_stay_inside_their_triangle_and_average_the_covered_sq
     points = np.einsum("nk,nkc->nc", cover.bary.astype(np.float64), world[cover.triangle])
     g = np.arange(64) + 0.5
     u = np.stack(np.meshgrid(g / 64, g / 64), axis=-1).reshape(-1, 1, 2).astype(np.float32)
-    positions, weight = footprint.sample(slice(k, k + 1), points[k:k + 1].astype(np.float32), u)
-    p, w = positions[:, 0].astype(np.float64), weight[:, 0].astype(np.float64)
-    inside = w > 0
-    assert np.all(p[inside, 0] + p[inside, 1] <= 4.1 + 1e-4) and w.mean() == pytest.approx(1.0, rel=1e-6)
+    p = footprint.sample(slice(k, k + 1), points[k:k + 1].astype(np.float32), u)[:, 0].astype(np.float64)
+    assert np.all(p[:, 0] + p[:, 1] <= 4.1 + 1e-4)
     # The square's part below x + y = 4.1: the square minus a corner triangle of legs 0.4.
     x, y = np.meshgrid(1.25 + 0.5 * g / 64, 2.25 + 0.5 * g / 64)
     below = x + y < 4.1
-    np.testing.assert_allclose((p * w[:, None]).mean(axis=0)[:2], [x[below].mean(), y[below].mean()], atol=2e-3)
-    assert inside.all()
+    np.testing.assert_allclose(p.mean(axis=0)[:2], [x[below].mean(), y[below].mean()], atol=2e-3)
     positions_used, uses = np.unique(np.round(p[:, :2], 5), axis=0, return_counts=True)
     assert len(positions_used) == below.sum() and set(uses) == {1, 2}
