@@ -112,27 +112,26 @@ def window_room():
     return objects, 10.0
 
 
-def level():
-    """The demo level, 2 x 2 blocks, its materials pure diffuse (Roughness 1, Specular IOR
-    Level 0: Zenith bounces light diffusely, and the default Principled BSDF's specular layer
-    would make Cycles' indirect 4.6% darker, a bias no sample count removes)."""
+def demo_level(subdivisions: int):
+    """The demo level, 2 x 2 blocks, 4 texels/m, its materials pure diffuse (Roughness 1,
+    Specular IOR Level 0: Zenith bounces light diffusely, and the default Principled BSDF's
+    specular layer would make Cycles' indirect 4.6% darker, a bias no sample count removes)."""
     import bpy
 
     import level as demo
 
-    demo.build(2, 0, diffuse=True)
+    demo.build(2, subdivisions, diffuse=True)
     return [o for o in bpy.context.scene.objects if o.type == "MESH"], 4.0
+
+
+def level():
+    return demo_level(0)
 
 
 def level_380k():
-    """The same level with a 4-level simple subdivision: 380,928 triangles (over the talk's
-    254k), the same texels, so its Cycles reference stays within reach on 2 cores."""
-    import bpy
-
-    import level as demo
-
-    demo.build(2, 4, diffuse=True)
-    return [o for o in bpy.context.scene.objects if o.type == "MESH"], 4.0
+    """The level with a 4-level simple subdivision: 380,928 triangles (over the talk's 254k),
+    the same texels, so its Cycles reference stays within reach on 2 cores."""
+    return demo_level(4)
 
 
 SCENES = {"cornell": cornell_box, "window": window_room, "level": level, "level_380k": level_380k}
@@ -202,13 +201,13 @@ def main():
         uv = np.concatenate([np.array([l.uv[:] for l in o.data.uv_layers["Lightmap"].data]).ravel()
                              for o in objects])
         # The key holds everything the reference depends on: UVs, lights, materials, geometry.
-        lights = [(o.data.type, o.data.energy, tuple(o.data.color), [tuple(r) for r in o.matrix_world])
+        inputs = [(o.data.type, o.data.energy, tuple(o.data.color), [tuple(r) for r in o.matrix_world])
                   for o in scene.objects if o.type == "LIGHT"] + material_inputs(objects)
         geometry = np.concatenate([np.array([v.co[:] for v in o.data.vertices]).ravel() for o in scene.objects
                                    if o.type == "MESH"])
         reference_samples = references.get(name, default_reference)
         key = hashlib.sha1(f"{name}|{args.bounces}|{reference_samples}|fixed|{width}x{height}|{bpy.app.version_string}|"
-                           f"{lights}".encode() + uv.astype(np.float32).tobytes()
+                           f"{inputs}".encode() + uv.astype(np.float32).tobytes()
                            + geometry.astype(np.float32).tobytes()).hexdigest()[:16]
         ref_path = os.path.join(cache, f"{name}_{key}.npz")
         if os.path.exists(ref_path):
