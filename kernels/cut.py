@@ -43,7 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 QUERIES_PER_CHUNK = 4096
-LOOKUPS_PER_CHUNK = 1 << 15
+LOOKUPS_PER_CHUNK = 1 << 12  # (n, NEIGHBOURS) float32 blocks that stay in cache
 PAIRS_PER_BATCH = 1 << 21
 EDGE_FILL = 0.85  # photons filling less of their disc than this were cut by an edge
 DISC_PROBES = 24  # rays per estimate that measure how much of its disc is on a surface
@@ -52,7 +52,8 @@ COARSE = 16  # photons per node of the coarse cut, in units of k
 WIDE = 16  # an accepted node's value averages up to WIDE x k photons
 SUPPORT = 1.5  # a cut node's radial-basis support, in units of its photons' farthest reach
 COHERENT = 0.8  # least n_j . n_rep in an accepted node (37 degrees)
-NEIGHBOURS = 16  # cut nodes a lookup blends: its home node and those nearest it
+NEIGHBOURS = 16  # cut nodes a lookup blends: those nearest its home node that face its way
+AXES = np.concatenate([np.eye(3), -np.eye(3)])  # +x, +y, +z, -x, -y, -z: the six neighbour tables
 PLANE = 0.1  # a node's weight falls to 0 this far off its plane, in units of its support
 SHRINK = 1.6  # a k-nearest search first reads the points within a radius holding about SHRINK x k
 
@@ -601,26 +602,32 @@ class IlluminationCut:
         return centre, normal, value, support, keys // 6
 
     def _neighbours(self):
-        """For every cut node, the NEIGHBOURS nearest cut nodes whose support sphere meets its
-        own (itself first), as a padded (C, NEIGHBOURS) table, and all of them as CSR arrays:
-        a lookup blends its home node's row, and the full list where that row misses it."""
+        """For every cut node and each of the six axis directions, the NEIGHBOURS nearest cut
+        nodes facing that way (n_j . axis > 0) whose support sphere meets the node's own, as a
+        padded (6, C, NEIGHBOURS) table: a lookup blends the row of its home node and of its
+        normal's dominant axis.  Supports overlap so much that the full lists average 120 nodes
+        (Cornell box), and a lookup's cost is its row's length; nearest by centre alone, a row
+        next to a crease holds mostly nodes of the other wall, and 25% of a room's lookups
+        found no node in it (window room)."""
         c = len(self.centre)
         self.max_level = max((l for l in range(self.depth + 1) if np.any(self.state[l] == 1)), default=0)
-        # Per node, with one more row of zero weight that pads neighbour lists: centre, normal,
-        # 1 / support^2, 1 / (PLANE x support), and irradiance where resolved (0 where not).
-        def pad(a, v):
-            return np.concatenate([a, np.full((1,) + a.shape[1:], v, a.dtype)])
+        # Per node, with one more row of zero weight that pads the tables, in float32 (the
+        # centres stay float64: a lookup's offset from a centre is taken before rounding):
+        # normal, 1 / support^2, 1 / (PLANE x support), unresolved (1.0 or 0.0), and the
+        # irradiance where resolved (0 where not).
+        def pad(a):
+            return np.concatenate([a, np.zeros((1,) + a.shape[1:], a.dtype)])
 
-        self._centre = pad(self.centre, 0.0)
-        self._normal = pad(self.normal, 0.0)
-        self._inv_support2 = pad(1.0 / self.support ** 2, 0.0)
-        self._inv_plane = pad(1.0 / (PLANE * self.support), 0.0)
-        self._resolved = pad(self.resolved, True)
-        self._value = pad(np.where(self.resolved[:, None], self.irradiance_values, 0.0), 0.0)
+        self._centre = np.ascontiguousarray(pad(self.centre).T)
+        self._normal = np.ascontiguousarray(pad(self.normal).T.astype(np.float32))
+        self._inv_support2 = pad(1.0 / self.support ** 2).astype(np.float32)
+        self._inv_plane = pad(1.0 / (PLANE * self.support)).astype(np.float32)
+        self._unresolved = pad((~self.resolved).astype(np.float32))
+        self._value = np.ascontiguousarray(pad(np.where(self.resolved[:, None], self.irradiance_values, 0.0)).T)
+        self.neighbour_table = np.full((6, c, NEIGHBOURS), c, np.int64)
         if c == 0:
             self.all_start = np.zeros(1, np.int64)
             self.all_index = np.zeros(0, np.int64)
-            self.neighbour_table = np.zeros((0, NEIGHBOURS), np.int64)
             return
         tree = KdTree(self.centre, 4)
         # |c_i - c_j| <= l_i + l_j <= 2 max(l_i, l_j): the larger of the two finds the pair.
@@ -632,18 +639,16 @@ class IlluminationCut:
         meet = d2 <= (self.support[first] + self.support[second]) ** 2
         pair, keep = np.unique(first[meet] * c + second[meet], return_index=True)
         first, second, d2 = pair // c, pair % c, d2[meet][keep]
-        # The NEIGHBOURS nearest of them only: supports overlap so much that the full lists
-        # average 120 nodes (Cornell box), and a lookup's cost is its list's length.
-        # A lookup none of them weighs (across a crease from all of them) tries the full list.
         order = np.lexsort((d2, first))
         first, second = first[order], second[order]
         self.all_start = np.concatenate([[0], np.cumsum(np.bincount(first, minlength=c))])
         self.all_index = second
-        rank = np.arange(len(first)) - np.searchsorted(first, first)
-        near = rank < NEIGHBOURS
-        # (C, NEIGHBOURS), padded with C: the zero-weight row of ``_centre`` and the others.
-        self.neighbour_table = np.full((c, NEIGHBOURS), c, np.int64)
-        self.neighbour_table[first[near], rank[near]] = second[near]
+        for a, axis in enumerate(AXES):
+            facing = self.normal[second] @ axis > 0
+            f, s = first[facing], second[facing]
+            rank = np.arange(len(f)) - np.searchsorted(f, f)
+            near = rank < NEIGHBOURS
+            self.neighbour_table[a, f[near], rank[near]] = s[near]
 
     def home(self, points: np.ndarray) -> np.ndarray:
         """The cut node whose kd-tree cell holds each point: (Q,) index into the cut arrays.
@@ -667,7 +672,8 @@ class IlluminationCut:
     def irradiance(self, points: np.ndarray, normals: np.ndarray):
         """E (Q, 3) W/m^2 at points with unit normals: radial-basis blend of the cut nodes
         that reach each point, the exact estimate where an unresolved node reaches it, and 0
-        where no node does (no photon nearby faces the point's way).
+        where no node reaches it (no photon nearby faces the point's way: the inside of a
+        closed box, the floor under it, where the k nearest photons would lie beyond the walls).
         Returns (E, exact (Q,) bool)."""
         points = np.asarray(points, np.float64).reshape(-1, 3)
         normals = np.asarray(normals, np.float64).reshape(-1, 3)
@@ -676,16 +682,20 @@ class IlluminationCut:
         exact = np.ones(n, bool)
         if self.photons.count == 0 or n == 0:
             return e, np.zeros(n, bool)
+        home = self.home(points)
+        axis = np.argmax(np.abs(normals), axis=1)
+        axis = axis + 3 * (normals[np.arange(n), axis] < 0)
         missed = np.zeros(n, bool)
         for start in range(0, n, LOOKUPS_PER_CHUNK):
             sl = slice(start, min(start + LOOKUPS_PER_CHUNK, n))
-            table = self.neighbour_table[self.home(points[sl])]
-            e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], table)
-        # A lookup none of its home node's nearest weighs (across a crease from all of them)
-        # tries the home node's full list.
+            e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl],
+                                                       self.neighbour_table[axis[sl], home[sl]])
+        # A lookup none of them weighs tries its home node's full list: a home cell is cut by
+        # split planes, which can run along a floor (photons at z = 0 on both sides of a
+        # split at z = 0), and then its nodes can lie far from the lookup.
         retry = np.flatnonzero(missed)
         if len(retry):
-            home = self.home(points[retry])
+            home = home[retry]
             length = np.diff(self.all_start)[home]
             # Tables of lists of about one length (within 2x), LOOKUPS_PER_CHUNK x NEIGHBOURS entries each.
             octave = np.ceil(np.log2(np.maximum(length, 1))).astype(np.int64)
@@ -701,28 +711,29 @@ class IlluminationCut:
                     table[row, slot - self.all_start[rows][row]] = self.all_index[slot]
                     sl = retry[part]
                     e[sl], exact[sl], missed[sl] = self._blend(points[sl], normals[sl], table)
-        # No node reaches a lookup whose surface no photon faces (the inside of a closed box,
-        # the floor under it): there the k nearest photons would lie beyond the walls.
-        e[missed] = 0.0
         if np.any(exact):
             e[exact] = self.photons.irradiance(points[exact], normals[exact])[0]
         return e, exact
 
     def _blend(self, x: np.ndarray, nrm: np.ndarray, table: np.ndarray):
         """Radial-basis blend at lookups x (n, 3), normals nrm (n, 3) of the cut nodes in
-        ``table`` (n, W) (padded with the zero-weight row): (E (n, 3), exact (n,), missed (n,))."""
-        d = x[:, None, :] - self._centre[table]
-        normal = self._normal[table]
+        ``table`` (n, W) (padded with the zero-weight row): (E (n, 3), exact (n,), missed (n,)).
+        Component by component on (n, W) arrays: one gather per quantity, no (n, W, 3)."""
+        c, nn = self._centre, self._normal
+        dx = (x[:, 0:1] - c[0][table]).astype(np.float32)
+        dy = (x[:, 1:2] - c[1][table]).astype(np.float32)
+        dz = (x[:, 2:3] - c[2][table]).astype(np.float32)
+        nx, ny, nz = nn[0][table], nn[1][table], nn[2][table]
+        q = nrm.astype(np.float32)
         # A node stands for its own surface: a lookup off the node's plane (another wall
         # facing the same way, the inside of a box beside it) gets none of its light.
-        off_plane = np.abs(np.einsum("ijk,ijk->ij", d, normal)) * self._inv_plane[table]
-        w = (np.maximum(0.0, 1.0 - np.einsum("ijk,ijk->ij", d, d) * self._inv_support2[table])
-             * np.maximum(0.0, np.einsum("ijk,ik->ij", normal, nrm))
-             * np.maximum(0.0, 1.0 - off_plane))
-        reached = w > 0
-        exact = np.any(reached & ~self._resolved[table], axis=1)
-        missed = ~np.any(reached, axis=1)
-        w = np.where(self._resolved[table], w, 0.0)
-        weight = w.sum(axis=1)
-        value = np.einsum("ij,ijk->ik", w, self._value[table])
-        return value / np.maximum(weight, TINY)[:, None], exact, missed
+        plane = np.abs(dx * nx + dy * ny + dz * nz) * self._inv_plane[table]
+        w = np.maximum(np.float32(0), 1 - (dx * dx + dy * dy + dz * dz) * self._inv_support2[table])
+        w *= np.maximum(np.float32(0), nx * q[:, 0:1] + ny * q[:, 1:2] + nz * q[:, 2:3])
+        w *= np.maximum(np.float32(0), 1 - plane)
+        unresolved = self._unresolved[table] * w
+        exact = np.any(unresolved > 0, axis=1)
+        missed = ~np.any(w > 0, axis=1)
+        w = (w - unresolved).astype(np.float64)  # unresolved nodes: weight 0
+        value = np.stack([np.einsum("ij,ij->i", w, self._value[k][table]) for k in range(3)], axis=1)
+        return value / np.maximum(w.sum(axis=1), TINY)[:, None], exact, missed

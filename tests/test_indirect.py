@@ -465,3 +465,31 @@ def test_floor_under_a_closed_box_stays_dark():
                                        None, albedo, dict(FAST, bounces=2), rng)
     assert under.sum() > 30 and value[near, 0].mean() > 0
     assert value[under, 0].mean() < 0.01 * value[near, 0].mean()
+
+
+def test_lookups_at_the_foot_of_a_wall_read_the_wall_not_the_floor():
+    """A floor holding 16x the photon density of the wall standing on it (stratified photons,
+    uniform flux): next to the crease most cut nodes are the floor's, which faces the other
+    way, and the photon tree's split planes run along the floor, so a lookup's home cell can
+    lie far from it.  A lookup blends the nodes nearest its home node that face its way, and
+    its home node's full neighbour list where none of them reaches it: the wall's foot reads
+    the wall's irradiance (E = photons x flux / area), the floor beside it the floor's, and
+    none reads 0.  Measured: wall +1.0%, floor -2.2% (-2.2% mid-floor too); asserted 5%.
+    Without the full-list retry, lookups on the floor read 0."""
+    rng = np.random.default_rng(11)
+
+    def grid(n):  # n x n jittered-stratified points on the unit square
+        u, w = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n, indexing="ij")
+        return np.stack([u.ravel(), w.ravel()], 1) + (rng.random((n * n, 2)) - 0.5) / n
+
+    floor, wall, flux = grid(400), grid(100), 1e-3
+    positions = np.concatenate([np.column_stack([floor, np.zeros(len(floor))]),
+                                np.column_stack([np.zeros(len(wall)), wall])])
+    normals = np.concatenate([np.tile([0.0, 0.0, 1.0], (len(floor), 1)), np.tile([1.0, 0.0, 0.0], (len(wall), 1))])
+    cut = IlluminationCut(PhotonEstimate(positions, normals, np.full((len(positions), 3), flux), k=50), 0.2)
+    along, height = rng.uniform(0.2, 0.8, 500), rng.uniform(0.005, 0.05, 500)
+    on_wall, _ = cut.irradiance(np.column_stack([np.zeros(500), along, height]), np.tile([1.0, 0.0, 0.0], (500, 1)))
+    on_floor, _ = cut.irradiance(np.column_stack([height, along, np.zeros(500)]), np.tile([0.0, 0.0, 1.0], (500, 1)))
+    assert on_wall.min() > 0 and on_floor.min() > 0
+    assert abs(on_wall[:, 0].mean() / (len(wall) * flux) - 1) < 0.05
+    assert abs(on_floor[:, 0].mean() / (len(floor) * flux) - 1) < 0.05
