@@ -173,6 +173,8 @@ class BakeJob:
         self.result = lightmap.bake(self.meshes, self.lights, self.settings, self.layout.pages,
                                     progress=self._progress, cancelled=cancelled, sky=self.sky,
                                     cache_dir=self.cache_dir)
+        # The setting, and per sun what it came to ("auto" picks rays or a map by cost).
+        self.result.stats["sun_shadow_methods"] = self.result.stats.pop("sun_shadows", {})
         self.result.stats["sun_shadows"] = self.settings.sun_shadows
         self.warnings += self.result.warnings
 

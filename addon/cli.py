@@ -36,8 +36,9 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
     b.add_argument("--bounces", type=int, default=None, help="0: direct light only")
     b.add_argument("--save", action="store_true", help="save the .blend after baking")
     b.add_argument("--report", metavar="report.json", help="write per-phase seconds, rays, texels, memory")
-    b.add_argument("--sun-shadows", choices=("rays", "pcf", "vsm", "esm", "esm-log", "evsm2", "evsm4"),
-                   help="sun shadowing: exact rays or a prefiltered shadow map (draft: evsm4)")
+    b.add_argument("--sun-shadows", choices=("rays", "pcf", "vsm", "esm", "esm-log", "evsm2", "evsm4", "auto"),
+                   help="sun shadowing: exact rays, a prefiltered shadow map, or auto: the map where it "
+                        "costs less than the sun's shadow rays (the draft preset)")
     b.add_argument("--shadow-precision", choices=("fp16", "fp32"), help="shadow-map moment storage")
     b.add_argument("--shadow-map-size", type=int, metavar="N", help="shadow-map texels per side")
     b.add_argument("--cascades", type=int, metavar="N", help="shadow-map cascades around the active camera")

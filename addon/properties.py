@@ -14,7 +14,7 @@ from ..kernels import skylight as sky_model
 # converged Cycles bake, the demo level with diffuse materials; README "Indirect light"): shown
 # in the preset menu's tooltips.
 PRESETS = (
-    ("draft", "Draft", "8 shadow rays, EVSM sun shadows, 100k photons. Measured: demo level 4.7 s at 7.9% "
+    ("draft", "Draft", "8 shadow rays, a sun shadow map where it costs less than rays, 100k photons. Measured: demo level 4.7 s at 7.9% "
      "error, Cornell box 1.3 s at 4.7%"),
     ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 8.1 s at 3.9% error, "
      "Cornell box 3.5 s at 2.4%"),
@@ -228,7 +228,9 @@ class ZenithSceneSettings(Properties):
     uv_name: StringProperty(name="UV Map", description="Name of the lightmap UV map", default="Lightmap")
     sun_shadows: EnumProperty(
         name="Sun Shadows", default="PRESET",
-        items=(("PRESET", "From Preset", "Shadow map for Draft, rays otherwise"),
+        items=(("PRESET", "From Preset", "Draft: Auto; the other presets: Rays"),
+               ("AUTO", "Auto", "An EVSM 4 shadow map where it costs less than the sun's shadow rays "
+                "(texels x rays above twice the map's texels), rays otherwise"),
                ("RAYS", "Rays", "Exact ray-traced sun shadows"),
                ("PCF", "PCF", "Percentage-closer filtering, rotated Poisson disk"),
                ("VSM", "VSM", "Variance shadow map"),

@@ -7,11 +7,13 @@ Each scene is laid out once by Zenith (its Lightmap UVs), then baked by Zenith
 at draft, preview and production and by Cycles' Diffuse bake (Direct +
 Indirect, Color off, the same bounce limit, every sample at every texel: no
 adaptive sampling) at 16, 64, 256 and 1024 samples.
-Every result is scored by relative RMSE over texels inside triangles against
-a converged reference: Cycles at --reference samples (one count, or one per
-scene; every sample at every texel, in two halves with their own seeds, whose
-difference measures the reference's own noise: errors near it are the
-reference's, not the candidate's), cached in bench/cache/ so it is made once.
+Every result is scored by relative RMSE over texels inside triangles (and over
+the best 98%, raw and net of the reference's noise) against a converged
+reference: Cycles at --reference samples (one count, or one per scene; every
+sample at every texel, in two halves with seeds 0 and 1, whose difference
+measures the reference's own noise: errors near it are the reference's, not the
+candidate's; the timed Cycles bakes use seed 2), cached in bench/cache/ so it is
+made once.
 Prints a table, writes
 bench/out/tradeoff/tradeoff.json, bench/results/tradeoff.json and
 docs/tradeoff.png (error against seconds, log-log).
@@ -234,6 +236,7 @@ def main():
         # Fixed sample counts for the timed bakes too: with adaptive sampling Cycles' error stops
         # falling at its noise threshold (Cornell box: 0.034 at 256 and at 1024 samples).
         scene.cycles.use_adaptive_sampling = False
+        scene.cycles.seed = 2  # neither half of the reference's
         for samples in CYCLES_SAMPLES:
             t = time.perf_counter()
             image = cycles_diffuse_bake(objects, "Lightmap", width, height, samples, direct_only=False,
@@ -249,12 +252,18 @@ def main():
             err = np.abs(a - b).mean(axis=1)
             core = err <= np.quantile(err, 0.98)
             rel98 = float(np.sqrt(np.mean((a[core] - b[core]) ** 2)) / b.mean())
+            # The reference's own noise on the same texels adds to every error in quadrature
+            # (independent of the candidate's: Zenith is deterministic, Cycles' runs use
+            # other seeds), so sqrt(error^2 - noise^2) is the error against the converged
+            # image.  Near the noise, the raw errors of both engines flatten out.
+            noise98 = float(np.sqrt(np.mean((0.5 * (halves[0] - halves[1])[mask][core]) ** 2)) / b.mean())
+            net98 = float(np.sqrt(max(rel98 ** 2 - noise98 ** 2, 0.0)))
             rows.append(dict(scene=name, engine=engine, setting=setting, seconds=seconds, rel_rmse=rel,
-                             rel_rmse_98=rel98, reference_samples=reference_samples,
-                             texels=int(mask.sum()), triangles=triangle_count,
-                             phases=phases))
+                             rel_rmse_98=rel98, reference_noise_98=noise98, rel_rmse_98_net=net98,
+                             reference_samples=reference_samples, texels=int(mask.sum()),
+                             triangles=triangle_count, phases=phases))
             print(f"{name:8s} {engine:6s} {str(setting):10s} {seconds:8.2f} s  rel RMSE {rel:.4f}  "
-                  f"best 98% {rel98:.4f}", flush=True)
+                  f"best 98% {rel98:.4f}  net of the reference's noise {net98:.4f}", flush=True)
         for r in rows:
             if r["scene"] == name:
                 r["reference_noise"] = reference_noise
@@ -270,18 +279,23 @@ def main():
     plot(rows, os.path.join(ROOT, "docs", "tradeoff.png"))
 
 
-def equal_error_speedup(rows):
-    """Per scene: Cycles' seconds to reach each Zenith preset's error (log-log interpolation) / Zenith's."""
+def equal_error_speedup(rows, error="rel_rmse_98"):
+    """Per scene: Cycles' seconds to reach each Zenith preset's error (log-log interpolation) / Zenith's.
+    error: the row's error to compare, "rel_rmse_98" (raw) or "rel_rmse_98_net" (net of the
+    reference's noise)."""
     import numpy as np
 
     out = {}
     for scene in sorted({r["scene"] for r in rows}):
-        cyc = sorted([r for r in rows if r["scene"] == scene and r["engine"] == "cycles" and r["rel_rmse_98"] > 0],
+        cyc = sorted([r for r in rows if r["scene"] == scene and r["engine"] == "cycles" and r.get(error, 0) > 0],
                      key=lambda r: r["seconds"])
+        zen = [r for r in rows if r["scene"] == scene and r["engine"] == "zenith" and r.get(error, 0) > 0]
+        if len(cyc) < 2:
+            continue
         ct = np.log([r["seconds"] for r in cyc])
-        ce = np.log([max(r["rel_rmse_98"], 1e-6) for r in cyc])
-        for z in [r for r in rows if r["scene"] == scene and r["engine"] == "zenith"]:
-            e = np.log(z["rel_rmse_98"])
+        ce = np.log([max(r[error], 1e-6) for r in cyc])
+        for z in zen:
+            e = np.log(z[error])
             # Cycles' error falls with time; extrapolate along its last segment when needed.
             order = np.argsort(-ce)
             t = np.interp(e, ce[order][::-1], ct[order][::-1], left=np.nan, right=np.nan)
@@ -321,8 +335,10 @@ def plot(rows, path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     print(f"wrote {path}")
+    net = equal_error_speedup(rows, "rel_rmse_98_net")
     for (scene, preset), speedup in equal_error_speedup(rows).items():
-        print(f"{scene:8s} {preset:10s} Cycles needs {speedup:6.1f}x Zenith's time for the same error")
+        print(f"{scene:8s} {preset:10s} Cycles needs {speedup:6.1f}x Zenith's time for the same error "
+              f"({net.get((scene, preset), float('nan')):.1f}x net of the reference's noise)")
 
 
 if __name__ == "__main__":

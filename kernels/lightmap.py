@@ -14,7 +14,7 @@ import numpy as np
 
 from . import atlas, direct, post, texels
 from .raytrace import Tracer
-from .scene import BakeError, BakeSettings, LightSnapshot, MeshSnapshot, validate_settings
+from .scene import AUTO_MAP, MAP_COST_IN_RAYS, BakeError, BakeSettings, LightSnapshot, MeshSnapshot, validate_settings
 
 
 class Cancelled(Exception):
@@ -80,6 +80,17 @@ def usable_triangles(mesh: MeshSnapshot) -> np.ndarray:
     t = mesh.triangles
     distinct = (t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])
     return distinct & (areas > (scale * 1e-7) ** 2)
+
+
+def sun_shadow_method(settings: BakeSettings, sun, texels: int) -> str:
+    """How a bake shadows one sun: ``settings.sun_shadows``, or for "auto" the shadow map
+    (AUTO_MAP) where the sun's shadow rays (texels x rays per texel) would cost more than
+    rendering and filtering the map (MAP_COST_IN_RAYS x its texels), rays otherwise.  On the
+    tradeoff bench's rooms (16k-46k texels) rays took 0.1-0.5 s where the map took 2.0-2.2 s."""
+    if settings.sun_shadows != "auto":
+        return settings.sun_shadows
+    rays = texels * direct.light_sample_count(sun, settings)
+    return AUTO_MAP if rays > MAP_COST_IN_RAYS * settings.shadow_map_size ** 2 else "rays"
 
 
 def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,
@@ -199,15 +210,16 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
             np.concatenate([m.emission[e] for m, e in emissive_tris]),
             np.concatenate(ids), traced=all(id(m) in prim_base for m, _ in emissive_tris))
     sun_maps = {}
-    map_suns = [l for l in active_lights if l.kind == "SUN" and l.casts_shadows
-                and settings.sun_shadows != "rays"]
+    sun_methods = {id(sun): sun_shadow_method(settings, sun, len(points))
+                   for sun in active_lights if sun.kind == "SUN" and sun.casts_shadows}
+    map_suns = [l for l in active_lights if sun_methods.get(id(l), "rays") != "rays"]
     if map_suns:
         from . import shadowmap
 
         phases.begin("shadow map")
         for sun in map_suns:
             visibility, _, _ = shadowmap.sun_visibility(
-                tracer, -np.asarray(sun.direction), points, normals, settings.sun_shadows,
+                tracer, -np.asarray(sun.direction), points, normals, sun_methods[id(sun)],
                 settings.shadow_map_size, settings.shadow_precision, settings.cascades,
                 settings.focus, settings.view_dir)
             sun_maps[id(sun)] = visibility
@@ -323,6 +335,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "threads": tracer.threads,
         "bounces": settings.bounces,
+        "sun_shadows": {l.name: sun_methods[id(l)] for l in active_lights if id(l) in sun_methods},
     }
     if indirect_stats is not None:
         stats["indirect"] = {k: v for k, v in indirect_stats.items() if k != "phase_seconds"}

@@ -122,7 +122,7 @@ class BakeSettings:
     cut_threshold: float | None = None  # ... its illumination-cut error threshold
     clusters: int | None = None  # ... its final-gather cluster count
     gather_rays: int | None = None  # ... its rays per gather
-    sun_shadows: str = "rays"  # or a shadow-map filter: pcf, vsm, esm, esm-log, evsm2, evsm4
+    sun_shadows: str = "rays"  # or a shadow-map filter (pcf, vsm, esm, esm-log, evsm2, evsm4), or auto
     shadow_precision: str = "fp32"
     shadow_map_size: int = 2048
     cascades: int = 1
@@ -132,7 +132,7 @@ class BakeSettings:
     @staticmethod
     def preset(name: str, **overrides) -> "BakeSettings":
         table = {
-            "draft": dict(shadow_samples=8, emissive_samples=8, sun_shadows="evsm4", sky_rays=32),
+            "draft": dict(shadow_samples=8, emissive_samples=8, sun_shadows="auto", sky_rays=32),
             "preview": dict(shadow_samples=32, emissive_samples=32, sky_rays=64),
             "production": dict(shadow_samples=128, emissive_samples=128, sky_rays=256),
         }
@@ -143,7 +143,12 @@ class BakeSettings:
         return BakeSettings(**values)
 
 
-SUN_SHADOW_METHODS = ("rays", "pcf", "vsm", "esm", "esm-log", "evsm2", "evsm4")
+SUN_SHADOW_METHODS = ("rays", "pcf", "vsm", "esm", "esm-log", "evsm2", "evsm4", "auto")
+AUTO_MAP = "evsm4"  # the filter "auto" picks where a map costs less than shadow rays
+# Rendering and filtering an EVSM4 map of size^2 texels costs about as much as this many
+# size^2 shadow rays do in the direct pass: 2.0-2.45 s at 2048^2 (bench/shadowmaps.py, the
+# tradeoff bench's draft bakes) against 2-4 million shadow rays a second there (bench/direct.py).
+MAP_COST_IN_RAYS = 2.0
 MAX_PAGE_SIZE = 16384
 MIN_PAGE_SIZE = 16
 

@@ -67,4 +67,4 @@ def test_the_preset_menu_says_what_each_preset_does(zenith):
         count = int(photons.group(1)) * (1000 if photons.group(2) == "k" else 1_000_000)
         assert rays == BakeSettings.preset(name).shadow_samples == BakeSettings.preset(name).emissive_samples
         assert count == indirect.PRESETS[name]["photons"]
-        assert ("EVSM" in text) == (BakeSettings.preset(name).sun_shadows == "evsm4")
+        assert ("shadow map" in text) == (BakeSettings.preset(name).sun_shadows == "auto")

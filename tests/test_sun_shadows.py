@@ -48,12 +48,20 @@ def test_shadow_map_sun_matches_ray_traced_shadows(zenith, ray_reference, tmp_pa
     assert leak_area < 0.01
 
 
-def test_draft_preset_shadows_the_sun_with_a_shadow_map_not_rays(zenith, ray_reference, tmp_path):
+def test_draft_preset_shadows_the_sun_with_a_map_only_where_rays_cost_more(zenith, ray_reference, tmp_path):
+    """Draft's "auto": the floor's sun rays (texels x rays per texel) against MAP_COST_IN_RAYS x
+    the map's texels.  At the default 2048^2 map the rays are far cheaper and the sun is
+    ray-traced exactly; at a 64^2 map the map is cheaper and no direct ray is traced."""
     from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels.scene import MAP_COST_IN_RAYS
 
     bpy.context.scene.zenith.texel_density = 10.0
-    job = BakeJob(bpy.context, "draft", str(tmp_path))
-    report = job.run_blocking()
-    assert report["sun_shadows"] == "evsm4" and "shadow map" in report["phase_seconds"]
+    sun = next(o.name for o in bpy.context.scene.objects if o.type == "LIGHT" and o.data.type == "SUN")
+    report = BakeJob(bpy.context, "draft", str(tmp_path)).run_blocking()
+    assert report["sun_shadows"] == "auto" and report["sun_shadow_methods"] == {sun: "rays"}
+    assert "shadow map" not in report["phase_seconds"]
+    assert report["rays"]["direct"] < MAP_COST_IN_RAYS * 2048 ** 2
+    small = BakeJob(bpy.context, "draft", str(tmp_path), overrides=dict(shadow_map_size=64)).run_blocking()
+    assert small["sun_shadow_methods"] == {sun: "evsm4"} and "shadow map" in small["phase_seconds"]
     # The sun is the only light: a shadow map leaves no direct rays to trace.
-    assert report["rays"]["direct"] == 0
+    assert small["rays"]["direct"] == 0 and report["rays"]["direct"] > MAP_COST_IN_RAYS * 64 ** 2
