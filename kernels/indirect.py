@@ -80,7 +80,7 @@ def _unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 def indirect_light(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle,
-                   settings_dict, rng, progress=None, cancelled=None, sky=None):
+                   settings_dict, rng, progress=None, cancelled=None, sky=None, direct_lookup=None):
     """Indirect E / pi at texels, (N, 3) float32, and stats.
 
     points: (N, 3) world, metres.  normals: (N, 3) unit shading normals.
@@ -91,6 +91,10 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     sky: the sky as a photon source (kernels.skylight.SkyPhotonSource) or None.  Its first
     bounce reaches the texels through the sky pass's interreflected transfer, so its photons
     are stored from their first reflection on: the gather adds the sky's bounces 2..N.
+    direct_lookup: the bake's direct lightmap (kernels.lightmap.DirectLookup) or None.  With
+    direct_at_hits "exact", a gather hit on a baked surface reads its direct light there
+    instead of tracing shadow rays (the lightmap holds the lights' and the emitters' direct
+    light, so only where both would be exact: every emitter in the ray scene).
     Returns None if ``cancelled()`` turns true.  stats["phase_seconds"] uses the 2009 talk's
     phase names; stats also counts photons, cut nodes, clusters and rays.
     """
@@ -110,7 +114,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
              "photon rays": 0, "lights skipped": [], "cut nodes": 0, "cut unresolved": 0,
              "exact estimates": 0, "cut lookups": 0, "exact lookups": 0, "clusters": [], "gather rays": [],
              "visibility rays": 0,
-             "direct rays at hits": 0}
+             "direct rays at hits": 0, "direct lookups at hits": 0}
     result = np.zeros((n, 3), np.float32)
     active = [l for l in lights if np.max(l.power) > 0]
     has_emitters = emitters is not None and len(emitters) > 0 and emitters.power > 0
@@ -161,6 +165,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         if progress is not None:
             progress(0.3)
 
+    # The lightmap's direct light is the lights' and the emitters' together.
+    read_lightmap = direct_lookup is not None and exact_direct and (emitters_exact or not has_emitters)
     hit_settings = BakeSettings(shadow_samples=int(s["shadow_samples"]), emissive_samples=int(s["shadow_samples"]))
     inside = {"seconds": 0.0}
 
@@ -181,9 +187,16 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         if exact_direct or emitters_exact:
             clock = time.perf_counter()
             rays_before = tracer.ray_count
-            e += np.pi * direct.direct_light(tracer, y, ny, ny, active if exact_direct else [],
-                                             emitters if emitters_exact else None, hit_settings,
-                                             rng).astype(np.float64)
+            traced = np.arange(len(y))
+            if read_lightmap:
+                from_map, ok = direct_lookup.irradiance(y, ny, prim)
+                e[ok] += from_map[ok]
+                traced = np.flatnonzero(~ok)
+                stats["direct lookups at hits"] += int(ok.sum())
+            if len(traced):
+                e[traced] += np.pi * direct.direct_light(
+                    tracer, y[traced], ny[traced], ny[traced], active if exact_direct else [],
+                    emitters if emitters_exact else None, hit_settings, rng).astype(np.float64)
             stats["direct rays at hits"] += tracer.ray_count - rays_before
             seconds["direct at gather hits"] += time.perf_counter() - clock
         inside["seconds"] += time.perf_counter() - start

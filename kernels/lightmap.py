@@ -82,6 +82,65 @@ def usable_triangles(mesh: MeshSnapshot) -> np.ndarray:
     return distinct & (areas > (scale * 1e-7) ** 2)
 
 
+class DirectLookup:
+    """The direct lightmap read back at points on baked triangles: a gather hit there takes
+    the direct light the bake has already computed (the texel's footprint average, bilinear
+    between texel centres) instead of tracing shadow rays of its own.  The blur is at most a
+    texel, seen one bounce away.
+
+    prim_page (P,) page of each ray-scene triangle, -1 where it is not baked; prim_uv (P, 3, 2)
+    its corners in texels; prim_side (P,) +1 or -1: the side of the triangle's face normal
+    that the lightmap stores (its shading normals' side); pages: (H, W, 3) E / pi, dilated by
+    two texels; covered: (H, W) bool after dilation.
+    """
+
+    def __init__(self, tracer, prim_page, prim_uv, prim_side, pages, covered):
+        self.tracer = tracer
+        self.prim_page = prim_page
+        self.prim_uv = prim_uv
+        self.prim_side = prim_side
+        self.pages = pages
+        self.covered = covered
+
+    def irradiance(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
+        """Direct E (H, 3) W/m^2 at hits y (H, 3) with normals ny (H, 3) facing the ray's
+        origin on triangles prim (H,), and ok (H,) bool: False where the triangle is not baked,
+        the hit is on its unbaked side, or no covered texel lies next to it."""
+        e = np.zeros((len(y), 3))
+        page = self.prim_page[prim]
+        face = self.tracer.face_normals[prim].astype(np.float64) * self.prim_side[prim][:, None]
+        ok = (page >= 0) & (np.einsum("ij,ij->i", face, ny) > 0)
+        for p in np.unique(page[ok]):
+            rows = np.flatnonzero(ok & (page == p))
+            tri = prim[rows]
+            corner = self.tracer.vertices[self.tracer.triangles[tri]].astype(np.float64)
+            e1, e2, d = corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0], y[rows] - corner[:, 0]
+            d00, d01, d11 = (np.einsum("ij,ij->i", e1, e1), np.einsum("ij,ij->i", e1, e2),
+                             np.einsum("ij,ij->i", e2, e2))
+            d20, d21 = np.einsum("ij,ij->i", d, e1), np.einsum("ij,ij->i", d, e2)
+            det = np.maximum(d00 * d11 - d01 ** 2, 1e-300)
+            b1 = np.clip((d11 * d20 - d01 * d21) / det, 0.0, 1.0)
+            b2 = np.clip((d00 * d21 - d01 * d20) / det, 0.0, 1.0 - b1)
+            uv = self.prim_uv[tri]
+            at = uv[:, 0] + b1[:, None] * (uv[:, 1] - uv[:, 0]) + b2[:, None] * (uv[:, 2] - uv[:, 0]) - 0.5
+            image, covered = self.pages[p], self.covered[p]
+            h, w = covered.shape
+            x0 = np.floor(at).astype(np.int64)
+            t = at - x0
+            total = np.zeros((len(rows), 3))
+            weight = np.zeros(len(rows))
+            for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+                cx = np.clip(x0[:, 0] + dx, 0, w - 1)
+                cy = np.clip(x0[:, 1] + dy, 0, h - 1)
+                wt = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1]) * covered[cy, cx]
+                total += wt[:, None] * image[cy, cx]
+                weight += wt
+            good = weight > 0
+            e[rows[good]] = np.pi * total[good] / weight[good, None]
+            ok[rows[~good]] = False
+        return e, ok
+
+
 def sun_shadow_method(settings: BakeSettings, sun, texels: int) -> str:
     """How a bake shadows one sun: ``settings.sun_shadows``, or for "auto" the shadow map
     (AUTO_MAP) where the sun's shadow rays (texels x rays per texel) would cost more than
@@ -91,6 +150,40 @@ def sun_shadow_method(settings: BakeSettings, sun, texels: int) -> str:
         return settings.sun_shadows
     rays = texels * direct.light_sample_count(sun, settings)
     return AUTO_MAP if rays > MAP_COST_IN_RAYS * settings.shadow_map_size ** 2 else "rays"
+
+
+def direct_lookup(tracer, casters, targets, usable, pages_texels, light, padding) -> DirectLookup:
+    """The direct lightmap pages (dilated by two texels) and, per ray-scene triangle, where it
+    lies on them: for gather hits to read (DirectLookup)."""
+    count = len(tracer.triangles)
+    prim_page = np.full(count, -1, np.int64)
+    prim_uv = np.zeros((count, 3, 2))
+    prim_side = np.ones(count)
+    base, prim_base = 0, {}
+    for m in casters:
+        prim_base[id(m)] = base
+        base += int(usable[id(m)].sum())
+    pages, covered = [], []
+    offset = 0
+    for index, (page, width, height, cover, valid, uv_page, members) in enumerate(pages_texels):
+        valid_count = int(valid.sum())
+        image = np.zeros((height * width, 3), np.float32)
+        mask = np.zeros(height * width, bool)
+        image[cover.texel[valid]] = light[offset:offset + valid_count]
+        mask[cover.texel[valid]] = True
+        offset += valid_count
+        image, mask = post.dilate(image.reshape(height, width, 3), mask.reshape(height, width), 2)
+        pages.append(image)
+        covered.append(mask)
+        for i, uv_px in members:
+            m = targets[i]
+            ok = usable[id(m)]
+            prims = prim_base[id(m)] + np.arange(int(ok.sum()))
+            prim_page[prims] = index
+            prim_uv[prims] = uv_px[ok]
+            shading = m.corner_normals[ok].sum(axis=1)
+            prim_side[prims] = np.where(np.einsum("ij,ij->i", shading, tracer.face_normals[prims]) < 0, -1.0, 1.0)
+    return DirectLookup(tracer, prim_page, prim_uv, prim_side, pages, covered)
 
 
 def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,
@@ -239,6 +332,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         from . import indirect
 
         phases.begin("indirect")
+        lookup = direct_lookup(tracer, casters, targets, usable, pages_texels, light, settings.padding)
         albedo = np.concatenate([m.albedo[usable[id(m)]] for m in casters]).astype(np.float32)
         sky_photons = None
         if sky is not None and not sky.prt and settings.bounces >= 2:  # the sky's bounces 2..N
@@ -249,7 +343,8 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
                                       dict(preset=settings.indirect, bounces=settings.bounces,
                                            photons=settings.photons, cut_threshold=settings.cut_threshold,
                                            clusters=settings.clusters, gather_rays=settings.gather_rays), rng,
-                                      progress=phases.report, cancelled=cancelled, sky=sky_photons)
+                                      progress=phases.report, cancelled=cancelled, sky=sky_photons,
+                                      direct_lookup=lookup)
         if out is None:
             raise Cancelled()
         extra, indirect_stats = out

@@ -493,3 +493,33 @@ def test_lookups_at_the_foot_of_a_wall_read_the_wall_not_the_floor():
     assert on_wall.min() > 0 and on_floor.min() > 0
     assert abs(on_wall[:, 0].mean() / (len(wall) * flux) - 1) < 0.05
     assert abs(on_floor[:, 0].mean() / (len(floor) * flux) - 1) < 0.05
+
+
+def test_gather_hits_read_the_direct_lightmap_bilinearly_on_its_baked_side_only():
+    """DirectLookup: a page holding a linear ramp E / pi = a + b u + c v (bilinear interpolation
+    is exact for it) is read back at points of a baked triangle as pi x the ramp at their UV;
+    the triangle's other side, an unbaked triangle and a page with no covered texel read nothing."""
+    from kernels.lightmap import DirectLookup
+
+    v = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [5, 0, 0], [6, 0, 0], [5, 1, 0]], float)
+    tracer = Tracer(v, np.array([[0, 1, 2], [3, 4, 5]]))
+    width = height = 16
+    uv = np.array([[[1.0, 1.0], [15.0, 1.0], [1.0, 15.0]], [[0, 0], [0, 0], [0, 0]]])
+    x, y = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    ramp = 0.2 + 0.03 * x + 0.05 * y
+    page = np.repeat(ramp[..., None], 3, axis=2).astype(np.float32)
+    lookup = DirectLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [page], [np.ones((16, 16), bool)])
+    rng = np.random.default_rng(3)
+    b = rng.random((200, 2)) * 0.5
+    points = np.column_stack([2 * b, np.zeros(200)])
+    up = np.tile([0.0, 0.0, 1.0], (200, 1))
+    e, ok = lookup.irradiance(points, up, np.zeros(200, np.int64))
+    at = uv[0, 0] + b[:, :1] * (uv[0, 1] - uv[0, 0]) + b[:, 1:] * (uv[0, 2] - uv[0, 0])
+    assert ok.all()
+    np.testing.assert_allclose(e[:, 1], np.pi * (0.2 + 0.03 * at[:, 0] + 0.05 * at[:, 1]), rtol=1e-5)
+    _, ok = lookup.irradiance(points, -up, np.zeros(200, np.int64))
+    assert not ok.any()
+    _, ok = lookup.irradiance(points + [5, 0, 0], up, np.ones(200, np.int64))
+    assert not ok.any()
+    dark = DirectLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [page], [np.zeros((16, 16), bool)])
+    assert not dark.irradiance(points, up, np.zeros(200, np.int64))[1].any()
