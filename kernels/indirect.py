@@ -51,6 +51,7 @@ PRESETS = {
     "production": dict(photons=1_000_000, photons_per_estimate=150, cut_threshold=0.1, clusters=4000,
                        gather_rays=256, accuracy=0.25, refine_levels=2, direct_at_hits="exact", shadow_samples=2),
 }
+LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
 DEFAULTS = dict(preset="preview", bounces=4, refine_tolerance=0.15, cluster_budget=4.0, probes=256)
 PHASES = ("photon tracing", "kd-tree", "illumination cut", "direct at gather hits", "irradiance cache",
           "interpolation")
@@ -165,9 +166,15 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         if progress is not None:
             progress(0.3)
 
-    # The lightmap's direct light is the lights' and the emitters' together.
-    read_lightmap = direct_lookup is not None and exact_direct and (emitters_exact or not has_emitters)
     hit_settings = BakeSettings(shadow_samples=int(s["shadow_samples"]), emissive_samples=int(s["shadow_samples"]))
+    # The lightmap's direct light is the lights' and the emitters' together.  Reading it costs
+    # about as much as two shadow rays (window room, one soft sun, 1.2M hits: 0.4-0.6 s either
+    # way), and it is the texels' many-ray average where the hit's own few rays of a soft
+    # light or an emitter are noisy (Cornell box preview 0.0242 -> 0.0230).
+    rays_per_hit = (sum(direct.light_sample_count(l, hit_settings) for l in active)
+                    + (2 * hit_settings.emissive_samples if has_emitters else 0))
+    read_lightmap = (direct_lookup is not None and exact_direct and (emitters_exact or not has_emitters)
+                     and rays_per_hit >= LOOKUP_MIN_RAYS)
     inside = {"seconds": 0.0}
 
     def radiance_at(y, ny, prim):

@@ -82,6 +82,9 @@ def usable_triangles(mesh: MeshSnapshot) -> np.ndarray:
     return distinct & (areas > (scale * 1e-7) ** 2)
 
 
+LOOKUP_CONTRAST = 0.5  # a hit reads the lightmap where its texels lie within 2x of each other
+
+
 class DirectLookup:
     """The direct lightmap read back at points on baked triangles: a gather hit there takes
     the direct light the bake has already computed (the texel's footprint average, bilinear
@@ -96,48 +99,65 @@ class DirectLookup:
 
     def __init__(self, tracer, prim_page, prim_uv, prim_side, pages, covered):
         self.tracer = tracer
-        self.prim_page = prim_page
-        self.prim_uv = prim_uv
-        self.prim_side = prim_side
-        self.pages = pages
-        self.covered = covered
+        self.prim_page = np.asarray(prim_page, np.int64)
+        self.prim_side = np.asarray(prim_side, np.float64)
+        # Texel coordinates are affine in world position on each triangle: uv = M y + c with
+        # M = (uv1 - uv0, uv2 - uv0) pinv(v1 - v0, v2 - v0), c = uv0 - M v0.
+        corner = tracer.vertices[tracer.triangles].astype(np.float64)
+        edges = np.stack([corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0]], axis=2)  # (P, 3, 2)
+        uv = np.asarray(prim_uv, np.float64)
+        uv_edges = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], axis=2)  # (P, 2, 2)
+        gram = np.einsum("pki,pkj->pij", edges, edges)
+        det = gram[:, 0, 0] * gram[:, 1, 1] - gram[:, 0, 1] ** 2
+        usable = self.prim_page >= 0
+        self.prim_page = np.where(usable & (det > 0), self.prim_page, -1)
+        inverse = np.stack([np.stack([gram[:, 1, 1], -gram[:, 0, 1]], 1), np.stack([-gram[:, 1, 0], gram[:, 0, 0]], 1)],
+                           axis=1) / np.where(det > 0, det, 1.0)[:, None, None]
+        self.prim_map = np.einsum("pij,pjk,plk->pil", uv_edges, inverse, edges)  # (P, 2, 3)
+        self.prim_offset = uv[:, 0] - np.einsum("pij,pj->pi", self.prim_map, corner[:, 0])
+        self.shape = np.array([c.shape for c in covered], np.int64).reshape(-1, 2)  # (pages, 2) height, width
+        self.start = np.concatenate([[0], np.cumsum(self.shape[:, 0] * self.shape[:, 1])])
+        self.texels = np.concatenate([p.reshape(-1, 3) for p in pages]) if pages else np.zeros((0, 3), np.float32)
+        self.level = np.where(np.concatenate([c.ravel() for c in covered]), self.texels.sum(axis=1), np.nan) \
+            if pages else np.zeros(0)
 
     def irradiance(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
         """Direct E (H, 3) W/m^2 at hits y (H, 3) with normals ny (H, 3) facing the ray's
         origin on triangles prim (H,), and ok (H,) bool: False where the triangle is not baked,
-        the hit is on its unbaked side, or no covered texel lies next to it."""
+        the hit is on its unbaked side, no covered texel lies next to it, or the texels next to
+        it differ by more than 1 / LOOKUP_CONTRAST."""
         e = np.zeros((len(y), 3))
         page = self.prim_page[prim]
-        face = self.tracer.face_normals[prim].astype(np.float64) * self.prim_side[prim][:, None]
-        ok = (page >= 0) & (np.einsum("ij,ij->i", face, ny) > 0)
-        for p in np.unique(page[ok]):
-            rows = np.flatnonzero(ok & (page == p))
-            tri = prim[rows]
-            corner = self.tracer.vertices[self.tracer.triangles[tri]].astype(np.float64)
-            e1, e2, d = corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0], y[rows] - corner[:, 0]
-            d00, d01, d11 = (np.einsum("ij,ij->i", e1, e1), np.einsum("ij,ij->i", e1, e2),
-                             np.einsum("ij,ij->i", e2, e2))
-            d20, d21 = np.einsum("ij,ij->i", d, e1), np.einsum("ij,ij->i", d, e2)
-            det = np.maximum(d00 * d11 - d01 ** 2, 1e-300)
-            b1 = np.clip((d11 * d20 - d01 * d21) / det, 0.0, 1.0)
-            b2 = np.clip((d00 * d21 - d01 * d20) / det, 0.0, 1.0 - b1)
-            uv = self.prim_uv[tri]
-            at = uv[:, 0] + b1[:, None] * (uv[:, 1] - uv[:, 0]) + b2[:, None] * (uv[:, 2] - uv[:, 0]) - 0.5
-            image, covered = self.pages[p], self.covered[p]
-            h, w = covered.shape
-            x0 = np.floor(at).astype(np.int64)
-            t = at - x0
-            total = np.zeros((len(rows), 3))
-            weight = np.zeros(len(rows))
-            for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
-                cx = np.clip(x0[:, 0] + dx, 0, w - 1)
-                cy = np.clip(x0[:, 1] + dy, 0, h - 1)
-                wt = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1]) * covered[cy, cx]
-                total += wt[:, None] * image[cy, cx]
-                weight += wt
-            good = weight > 0
-            e[rows[good]] = np.pi * total[good] / weight[good, None]
-            ok[rows[~good]] = False
+        side = np.einsum("ij,ij->i", self.tracer.face_normals[prim], ny) * self.prim_side[prim]
+        rows = np.flatnonzero((page >= 0) & (side > 0))
+        ok = np.zeros(len(y), bool)
+        if len(rows) == 0:
+            return e, ok
+        tri, page = prim[rows], page[rows]
+        at = np.einsum("pij,pj->pi", self.prim_map[tri], y[rows]) + self.prim_offset[tri] - 0.5
+        height, width = self.shape[page, 0], self.shape[page, 1]
+        x0 = np.floor(at).astype(np.int64)
+        t = at - x0
+        total = np.zeros((len(rows), 3))
+        weight = np.zeros(len(rows))
+        low = np.full(len(rows), np.inf)
+        high = np.zeros(len(rows))
+        for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            index = (self.start[page] + np.clip(x0[:, 1] + dy, 0, height - 1) * width
+                     + np.clip(x0[:, 0] + dx, 0, width - 1))
+            level = self.level[index]
+            wt = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1])
+            wt = np.where(np.isnan(level), 0.0, wt)
+            total += wt[:, None] * self.texels[index]
+            weight += wt
+            low = np.fmin(low, level)
+            high = np.fmax(high, level)
+        # Texels that differ hold an edge (a shadow, the ceiling a flush lamp lights from
+        # behind: 40x its visible neighbours in the Cornell box), which their footprint
+        # averages: there the hit traces its own rays.
+        good = (weight > 0) & (low >= LOOKUP_CONTRAST * high)
+        e[rows[good]] = np.pi * total[good] / weight[good, None]
+        ok[rows[good]] = True
         return e, ok
 
 

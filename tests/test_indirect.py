@@ -498,7 +498,8 @@ def test_lookups_at_the_foot_of_a_wall_read_the_wall_not_the_floor():
 def test_gather_hits_read_the_direct_lightmap_bilinearly_on_its_baked_side_only():
     """DirectLookup: a page holding a linear ramp E / pi = a + b u + c v (bilinear interpolation
     is exact for it) is read back at points of a baked triangle as pi x the ramp at their UV;
-    the triangle's other side, an unbaked triangle and a page with no covered texel read nothing."""
+    the triangle's other side, an unbaked triangle, a page with no covered texel and texels
+    across an edge (a shadow's: 0 beside 1) read nothing (the hit traces shadow rays)."""
     from kernels.lightmap import DirectLookup
 
     v = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [5, 0, 0], [6, 0, 0], [5, 1, 0]], float)
@@ -523,3 +524,9 @@ def test_gather_hits_read_the_direct_lightmap_bilinearly_on_its_baked_side_only(
     assert not ok.any()
     dark = DirectLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [page], [np.zeros((16, 16), bool)])
     assert not dark.irradiance(points, up, np.zeros(200, np.int64))[1].any()
+    edge = np.repeat((x > 8)[..., None], 3, axis=2).astype(np.float32)
+    shadowed = DirectLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [edge], [np.ones((16, 16), bool)])
+    e, ok = shadowed.irradiance(points, up, np.zeros(200, np.int64))
+    across = np.abs(at[:, 0] - 8) < 0.5  # its two nearest texel columns, 7 and 8, straddle the edge
+    assert across.any() and not ok[across].any() and ok[~across].all()
+    np.testing.assert_array_equal(e[ok, 0], np.pi * (at[ok, 0] > 8))
