@@ -49,7 +49,8 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
     q.add_argument("--sky-rays", type=int, metavar="N", help="hemisphere rays per texel for sky light")
     q.add_argument("--photons", type=int, metavar="N", help="photons traced for indirect light")
     q.add_argument("--cut-threshold", type=float, metavar="E", help="illumination cut's relative error")
-    q.add_argument("--clusters", type=int, metavar="N", help="final-gather clusters")
+    q.add_argument("--clusters", type=int, metavar="N", help="final-gather clusters (a count)")
+    q.add_argument("--texels-per-cluster", type=int, metavar="N", help="texels per final-gather cluster")
     q.add_argument("--gather-rays", type=int, metavar="N", help="rays per final gather")
     skylight.sky_cli_options(b)
     b.add_argument("--page-size", type=int, help="largest page side in texels (overrides the scene)")
@@ -83,7 +84,8 @@ def run_bake(args) -> dict:
         "sun_shadows": args.sun_shadows, "shadow_precision": args.shadow_precision,
         "shadow_map_size": args.shadow_map_size, "cascades": args.cascades,
         **{key: getattr(args, key) for key in ("shadow_samples", "emissive_samples", "sky_rays", "photons",
-                                               "cut_threshold", "clusters", "gather_rays")},
+                                               "cut_threshold", "clusters", "texels_per_cluster",
+                                               "gather_rays")},
     }
     preset = args.preset or props.preset
     sky = skylight.spec_from_args(args, skylight.spec_from_scene(scene, preset), table_sizes=preset)

@@ -18,14 +18,14 @@ PRESETS = (
      "error, Cornell box 1.3 s at 4.7%"),
     ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 8.1 s at 3.9% error, "
      "Cornell box 3.5 s at 2.4%"),
-    ("production", "Production", "128 shadow rays, 1M photons. Measured: demo level 26 s at 2.6% error, "
+    ("production", "Production", "128 shadow rays, 500k photons. Measured: demo level 26 s at 2.6% error, "
      "Cornell box 16 s at 1.4%"),
 )
 
 
 # The Advanced subpanel's knobs: (property, BakeSettings field) and where a preset keeps them.
-QUALITY_KNOBS = ("shadow_samples", "emissive_samples", "sky_rays", "photons", "cut_threshold", "clusters",
-                 "gather_rays")
+QUALITY_KNOBS = ("shadow_samples", "emissive_samples", "sky_rays", "photons", "cut_threshold",
+                 "texels_per_cluster", "gather_rays")
 
 
 def preset_quality(name: str) -> dict:
@@ -35,7 +35,8 @@ def preset_quality(name: str) -> dict:
 
     settings = BakeSettings.preset(name)
     values = {k: getattr(settings, k) for k in ("shadow_samples", "emissive_samples", "sky_rays")}
-    values.update({k: indirect.PRESETS[name][k] for k in ("photons", "cut_threshold", "clusters", "gather_rays")})
+    values.update({k: indirect.PRESETS[name][k] for k in ("photons", "cut_threshold", "texels_per_cluster",
+                                                           "gather_rays")})
     return values
 
 
@@ -261,8 +262,9 @@ class ZenithSceneSettings(Properties):
     cut_threshold: FloatProperty(name="Cut Threshold", description="Relative error the illumination cut "
                                  "accepts per node; 0 is the full photon estimate", default=0.2, min=0.0,
                                  max=10.0)
-    clusters: IntProperty(name="Gather Clusters", description="Shading-point clusters of the final gather",
-                          default=1500, min=1, soft_max=100_000)
+    texels_per_cluster: IntProperty(name="Texels per Cluster", description="Texels per shading-point "
+                                    "cluster of the final gather (fewer: more gathers, finer indirect light)",
+                                    default=16, min=1, soft_max=10_000)
     gather_rays: IntProperty(name="Gather Rays", description="Cosine-distributed rays per gather", default=128,
                              min=1, soft_max=4096)
     sky: PointerProperty(type=ZenithSkySettings, name="Sky")

@@ -1,7 +1,7 @@
 """Speed against accuracy: Zenith's presets and Cycles' bake at 16-1024 samples, one process, same UVs.
 
     .venv/bin/python bench/tradeoff.py [--scenes cornell,window,level,level_380k] [--bounces 3] [--reference 4096]
-                                       [--reference cornell=16384,window=4096]
+                                       [--reference cornell=16384,window=4096] [--references-only]
 
 Each scene is laid out once by Zenith (its Lightmap UVs), then baked by Zenith
 at draft, preview and production and by Cycles' Diffuse bake (Direct +
@@ -157,6 +157,8 @@ def main():
     p.add_argument("--scenes", default="cornell,window,level")
     p.add_argument("--bounces", type=int, default=3)
     p.add_argument("--reference", default="4096", help="samples, or scene=samples,... (others 4096)")
+    p.add_argument("--references-only", action="store_true",
+                   help="make the missing references (one draft bake each lays out the UVs) and stop")
     args = p.parse_args()
     if "=" in args.reference:
         references = {k: int(v) for k, v in (item.split("=") for item in args.reference.split(","))}
@@ -192,7 +194,7 @@ def main():
         scene = bpy.context.scene
         scene.zenith.texel_density = density
         results = {}
-        for preset in PRESETS:
+        for preset in PRESETS[:1] if args.references_only else PRESETS:
             job = BakeJob(bpy.context, preset, out, bounces=args.bounces)
             report = job.run_blocking()
             page = writeback.read_exr(os.path.join(out, "Scene_lightmap.1001.exr"))[..., :3]
@@ -230,6 +232,8 @@ def main():
             print(f"{name}: reference at {reference_samples} samples took {time.perf_counter() - t:.0f} s",
                   flush=True)
             np.savez_compressed(ref_path, first=halves[0], second=halves[1])
+        if args.references_only:
+            continue
         reference = 0.5 * (halves[0] + halves[1])
         # The mean of two halves has half their difference as its noise.
         reference_noise = float(np.sqrt(np.mean((0.5 * (halves[0] - halves[1])[mask]) ** 2)) / reference[mask].mean())
@@ -268,6 +272,8 @@ def main():
             if r["scene"] == name:
                 r["reference_noise"] = reference_noise
         print(f"{name:8s} reference noise (relative RMSE) {reference_noise:.4f}", flush=True)
+    if args.references_only:
+        return
     kept = os.path.join(ROOT, "bench", "results", "tradeoff.json")
     if os.path.exists(kept):  # the scenes not rerun this time stay as they were measured
         with open(kept) as f:

@@ -362,7 +362,8 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         out = indirect.indirect_light(tracer, points, normals, geo, active_lights, emitters, albedo,
                                       dict(preset=settings.indirect, bounces=settings.bounces,
                                            photons=settings.photons, cut_threshold=settings.cut_threshold,
-                                           clusters=settings.clusters, gather_rays=settings.gather_rays), rng,
+                                           clusters=settings.clusters, texels_per_cluster=settings.texels_per_cluster,
+                                           gather_rays=settings.gather_rays), rng,
                                       progress=phases.report, cancelled=cancelled, sky=sky_photons,
                                       direct_lookup=lookup)
         if out is None:

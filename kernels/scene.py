@@ -120,7 +120,8 @@ class BakeSettings:
     indirect: str = "preview"  # the indirect pass's quality preset (kernels.indirect.PRESETS)
     photons: int | None = None  # overrides the indirect preset's photon count
     cut_threshold: float | None = None  # ... its illumination-cut error threshold
-    clusters: int | None = None  # ... its final-gather cluster count
+    clusters: int | None = None  # ... its final-gather cluster count (else texels / texels_per_cluster)
+    texels_per_cluster: int | None = None  # ... its texels per final-gather cluster
     gather_rays: int | None = None  # ... its rays per gather
     sun_shadows: str = "rays"  # or a shadow-map filter (pcf, vsm, esm, esm-log, evsm2, evsm4), or auto
     shadow_precision: str = "fp32"
@@ -171,7 +172,7 @@ def validate_settings(settings: BakeSettings) -> None:
     if not (0 <= settings.bounces <= 64):
         raise BakeError(f"bounces {settings.bounces} is outside 0..64")
     for name, low in (("shadow_samples", 1), ("emissive_samples", 1), ("sky_rays", 1), ("photons", 1),
-                      ("clusters", 1), ("gather_rays", 1)):
+                      ("clusters", 1), ("texels_per_cluster", 1), ("gather_rays", 1)):
         value = getattr(settings, name)
         if value is not None and not (isinstance(value, (int, np.integer)) and low <= value <= 1 << 30):
             raise BakeError(f"{name.replace('_', ' ')} {value!r} must be a whole number from {low}")

@@ -24,14 +24,17 @@ def test_custom_quality_starts_from_the_preset_and_reaches_the_bake(zenith, empt
     small_room()
     add_light("POINT")
     props.preset = "draft"
-    props.photons, props.clusters, props.gather_rays, props.shadow_samples = 2000, 50, 16, 3
+    props.photons, props.texels_per_cluster, props.gather_rays, props.shadow_samples = 2000, 50, 16, 3
     job = BakeJob(bpy.context, None, str(tmp_path), bounces=2)
-    assert (job.settings.photons, job.settings.clusters, job.settings.gather_rays, job.settings.shadow_samples) \
-        == (2000, 50, 16, 3)
+    assert (job.settings.photons, job.settings.texels_per_cluster, job.settings.gather_rays,
+            job.settings.shadow_samples) == (2000, 50, 16, 3)
     report = job.run_blocking()
     stats = report["indirect"]
     assert stats["settings"]["photons"] == 2000 and stats["settings"]["gather_rays"] == 16
     assert 1000 <= stats["photons emitted"] <= 2000
+    # One cluster per 50 texels to start with, and one more where a cluster spans a crease.
+    want = -(-stats["texels"] // 50)
+    assert want <= stats["clusters"][0] <= 2 * want
     props.custom_quality = False
     assert BakeJob(bpy.context, None, str(tmp_path)).settings.shadow_samples == BakeSettings.preset("draft").shadow_samples
 
