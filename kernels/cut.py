@@ -53,7 +53,6 @@ WIDE = 16  # an accepted node's value averages up to WIDE x k photons
 SUPPORT = 1.5  # a cut node's radial-basis support, in units of its photons' farthest reach
 COHERENT = 0.8  # least n_j . n_rep in an accepted node (37 degrees)
 NEIGHBOURS = 16  # cut nodes a lookup blends: those nearest its home node that face its way
-AXES = np.concatenate([np.eye(3), -np.eye(3)])  # +x, +y, +z, -x, -y, -z: the six neighbour tables
 PLANE = 0.1  # a node's weight falls to 0 this far off its plane, in units of its support
 SHRINK = 1.6  # a k-nearest search first reads the points within a radius holding about SHRINK x k
 
@@ -633,18 +632,22 @@ class IlluminationCut:
         # |c_i - c_j| <= l_i + l_j <= 2 max(l_i, l_j): the larger of the two finds the pair.
         q, i, d2 = tree.ball(self.centre, 2.0 * self.support)
         j = tree.order[i]
-        first = np.concatenate([q, j])
-        second = np.concatenate([j, q])
-        d2 = np.concatenate([d2, d2])
-        meet = d2 <= (self.support[first] + self.support[second]) ** 2
-        pair, keep = np.unique(first[meet] * c + second[meet], return_index=True)
-        first, second, d2 = pair // c, pair % c, d2[meet][keep]
+        # Each meeting pair once, from the query of its larger node (ties: the lower index),
+        # which always finds it; then both ways round.
+        sq, sj = self.support[q], self.support[j]
+        own = ((sq > sj) | ((sq == sj) & (q <= j))) & (d2 <= (sq + sj) ** 2)
+        q, j, d2 = q[own], j[own], d2[own]
+        other = q != j
+        first = np.concatenate([q, j[other]])
+        second = np.concatenate([j, q[other]])
+        d2 = np.concatenate([d2, d2[other]])
         order = np.lexsort((d2, first))
         first, second = first[order], second[order]
         self.all_start = np.concatenate([[0], np.cumsum(np.bincount(first, minlength=c))])
         self.all_index = second
-        for a, axis in enumerate(AXES):
-            facing = self.normal[second] @ axis > 0
+        towards = self.normal[second]
+        for a in range(6):
+            facing = towards[:, a % 3] > 0 if a < 3 else towards[:, a % 3] < 0  # +x, +y, +z, -x, -y, -z
             f, s = first[facing], second[facing]
             rank = np.arange(len(f)) - np.searchsorted(f, f)
             near = rank < NEIGHBOURS
