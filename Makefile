@@ -27,7 +27,7 @@ bench: $(VPY)
 
 bench-tradeoff: $(VPY)
 	$(VPY) -m pip install --quiet -r bench/requirements.txt
-	$(VPY) bench/tradeoff.py --scenes cornell,window,level,level_380k --reference cornell=16384,window=4096
+	$(VPY) bench/tradeoff.py --scenes cornell,window,level,level_380k --reference cornell=16384,window=4096,level=16384,level_380k=16384
 
 bench-shadowmaps: $(VPY)
 	$(VPY) bench/shadowmaps.py

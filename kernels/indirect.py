@@ -45,17 +45,22 @@ PRESETS = {
     # 7.9 s 0.6%.  The 2009 talk's size (253k triangles, 12 lights, 700k photons, 500k texels)
     # bakes at preview in 26 s and 0.9 GB peak (--scale).
     "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, texels_per_cluster=48,
-                  gather_rays=64, accuracy=0.4, refine_levels=1, direct_at_hits="exact", shadow_samples=1),
+                  max_clusters=1000, gather_rays=64, accuracy=0.4, refine_levels=1, direct_at_hits="exact",
+                  shadow_samples=1),
     "preview": dict(photons=300_000, photons_per_estimate=100, cut_threshold=0.2, texels_per_cluster=16,
-                    gather_rays=128, accuracy=0.3, refine_levels=2, direct_at_hits="exact", shadow_samples=1),
+                    max_clusters=3000, gather_rays=128, accuracy=0.3, refine_levels=2, direct_at_hits="exact",
+                    shadow_samples=1),
     "production": dict(photons=500_000, photons_per_estimate=150, cut_threshold=0.1, texels_per_cluster=6,
-                       gather_rays=256, accuracy=0.25, refine_levels=2, direct_at_hits="exact", shadow_samples=2),
+                       max_clusters=8000, gather_rays=256, accuracy=0.25, refine_levels=2, direct_at_hits="exact",
+                       shadow_samples=2),
 }
 # Clusters scale with the texels (the surface baked): a fixed count had gathered at every
 # second texel of the Cornell box (7.7k texels, 4000 clusters) and left the demo level (46k
 # texels) too coarse, where clusters set the error: draft 400 -> 1000 clusters took its error
 # from 0.073 to 0.052 for +0.1 s, preview 1500 -> 3000 from 0.037 to 0.030 (bench/tradeoff.py
-# scenes, 3 bounces).  ``clusters`` (a count) overrides texels_per_cluster.
+# scenes, 3 bounces).  max_clusters bounds a large level's gather: the talk's 500k texels
+# at preview, 16 texels per cluster and no bound, gathered at 54k clusters in 174 s and 8.0 GB
+# (bench/indirect_kernels.py --scale).  ``clusters`` (a count) overrides both.
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256)
 PHASES = ("photon tracing", "kd-tree", "illumination cut", "direct at gather hits", "irradiance cache",
@@ -223,7 +228,10 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         if progress is not None:
             progress(0.3 + 0.7 * fraction)
 
-    clusters = int(s["clusters"]) if s["clusters"] is not None else max(1, -(-n // int(s["texels_per_cluster"])))
+    clusters = s["clusters"]
+    if clusters is None:
+        clusters = min(max(1, -(-n // int(s["texels_per_cluster"]))), int(s["max_clusters"]))
+    clusters = int(clusters)
     value, cache_stats = gather.irradiance_cache(
         tracer, points, nrm, geo, radiance_at, rng, clusters=clusters, rays=int(s["gather_rays"]),
         accuracy=float(s["accuracy"]), levels=int(s["refine_levels"]), tolerance=float(s["refine_tolerance"]),
