@@ -104,10 +104,11 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     sky: the sky as a photon source (kernels.skylight.SkyPhotonSource) or None.  Its first
     bounce reaches the texels through the sky pass's interreflected transfer, so its photons
     are stored from their first reflection on: the gather adds the sky's bounces 2..N.
-    direct_lookup: the bake's direct lightmap (kernels.lightmap.DirectLookup) or None.  With
-    direct_at_hits "exact", a gather hit on a baked surface reads its direct light there
-    instead of tracing shadow rays (the lightmap holds the lights' and the emitters' direct
-    light, so only where both would be exact: every emitter in the ray scene).
+    direct_lookup: None, or a callable returning the bake's direct lightmap
+    (kernels.lightmap.DirectLookup), called only if the hits read it: with direct_at_hits
+    "exact", a gather hit on a baked surface reads its direct light there instead of tracing
+    shadow rays (the lightmap holds the lights' and the emitters' direct light, so only where
+    both would be exact: every emitter in the ray scene).
     Returns None if ``cancelled()`` turns true.  stats["phase_seconds"] uses the 2009 talk's
     phase names; stats also counts photons, cut nodes, clusters and rays.
     """
@@ -185,8 +186,10 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     # light or an emitter are noisy (Cornell box preview 0.0242 -> 0.0230).
     rays_per_hit = (sum(direct.light_sample_count(l, hit_settings) for l in active)
                     + (2 * hit_settings.emissive_samples if has_emitters else 0))
-    read_lightmap = (direct_lookup is not None and exact_direct and (emitters_exact or not has_emitters)
-                     and rays_per_hit >= LOOKUP_MIN_RAYS)
+    lightmap = None
+    if (direct_lookup is not None and exact_direct and (emitters_exact or not has_emitters)
+            and rays_per_hit >= LOOKUP_MIN_RAYS):
+        lightmap = direct_lookup()
     inside = {"seconds": 0.0}
 
     def radiance_at(y, ny, prim):
@@ -207,8 +210,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             clock = time.perf_counter()
             rays_before = tracer.ray_count
             traced = np.arange(len(y))
-            if read_lightmap:
-                from_map, ok = direct_lookup.irradiance(y, ny, prim)
+            if lightmap is not None:
+                from_map, ok = lightmap.irradiance(y, ny, prim)
                 e[ok] += from_map[ok]
                 traced = np.flatnonzero(~ok)
                 stats["direct lookups at hits"] += int(ok.sum())

@@ -172,7 +172,7 @@ def sun_shadow_method(settings: BakeSettings, sun, texels: int) -> str:
     return AUTO_MAP if rays > MAP_COST_IN_RAYS * settings.shadow_map_size ** 2 else "rays"
 
 
-def direct_lookup(tracer, casters, targets, usable, pages_texels, light, padding) -> DirectLookup:
+def direct_lookup(tracer, casters, targets, usable, pages_texels, light) -> DirectLookup:
     """The direct lightmap pages (dilated by two texels) and, per ray-scene triangle, where it
     lies on them: for gather hits to read (DirectLookup)."""
     count = len(tracer.triangles)
@@ -352,7 +352,10 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         from . import indirect
 
         phases.begin("indirect")
-        lookup = direct_lookup(tracer, casters, targets, usable, pages_texels, light, settings.padding)
+
+        def lookup(direct_light=light):  # built only if the gather hits read it
+            return direct_lookup(tracer, casters, targets, usable, pages_texels, direct_light)
+
         albedo = np.concatenate([m.albedo[usable[id(m)]] for m in casters]).astype(np.float32)
         sky_photons = None
         if sky is not None and not sky.prt and settings.bounces >= 2:  # the sky's bounces 2..N
