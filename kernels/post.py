@@ -67,17 +67,17 @@ def stitch_seams(image: np.ndarray, seam_a: np.ndarray, seam_b: np.ndarray, iter
     ib, wb = _bilinear_footprint(seam_b, w, h)
     norm_a = (wa * wa).sum(axis=1, keepdims=True)
     norm_b = (wb * wb).sum(axis=1, keepdims=True)
+    index = np.concatenate([ia.ravel(), ib.ravel()])
+    hits = np.bincount(index, np.concatenate([(wa > 0).ravel(), (wb > 0).ravel()]), minlength=len(flat))
+    spread = 1.0 / np.maximum(hits, 1)[:, None]
     for _ in range(iterations):
         va = np.einsum("nk,nkc->nc", wa, flat[ia])
         vb = np.einsum("nk,nkc->nc", wb, flat[ib])
         diff = va - vb
-        delta = np.zeros_like(flat)
-        hits = np.zeros(len(flat))
-        np.add.at(delta, ia.ravel(), (-0.5 * wa[..., None] * (diff / norm_a)[:, None, :]).reshape(-1, c))
-        np.add.at(delta, ib.ravel(), (0.5 * wb[..., None] * (diff / norm_b)[:, None, :]).reshape(-1, c))
-        np.add.at(hits, ia.ravel(), (wa > 0).ravel())
-        np.add.at(hits, ib.ravel(), (wb > 0).ravel())
-        flat += delta / np.maximum(hits, 1)[:, None]
+        step = np.concatenate([(-0.5 * wa[..., None] * (diff / norm_a)[:, None, :]).reshape(-1, c),
+                               (0.5 * wb[..., None] * (diff / norm_b)[:, None, :]).reshape(-1, c)])
+        delta = np.stack([np.bincount(index, step[:, k], minlength=len(flat)) for k in range(c)], axis=1)
+        flat += delta * spread
     if nonnegative:
         flat = np.maximum(flat, 0)
     return flat.reshape(h, w, c).astype(np.float32)
