@@ -14,12 +14,12 @@ from ..kernels import skylight as sky_model
 # converged Cycles bake, the demo level with diffuse materials; README "Indirect light"): shown
 # in the preset menu's tooltips.
 PRESETS = (
-    ("draft", "Draft", "8 shadow rays, a sun shadow map where it costs less than rays, 100k photons. Measured: demo level 4.7 s at 7.9% "
-     "error, Cornell box 1.3 s at 4.7%"),
-    ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 8.1 s at 3.9% error, "
-     "Cornell box 3.5 s at 2.4%"),
-    ("production", "Production", "128 shadow rays, 500k photons. Measured: demo level 26 s at 2.6% error, "
-     "Cornell box 16 s at 1.4%"),
+    ("draft", "Draft", "8 shadow rays, a sun shadow map where it costs less than rays, 100k photons. "
+     "Measured: demo level 1.9 s at 5.5% error, Cornell box 1.0 s at 5.2%"),
+    ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 6.1 s at 3.1% error, "
+     "Cornell box 2.5 s at 2.5%"),
+    ("production", "Production", "128 shadow rays, 500k photons. Measured: demo level 17 s at 2.1% error, "
+     "Cornell box 5.6 s at 1.4%"),
 )
 
 
