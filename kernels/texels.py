@@ -22,13 +22,19 @@ CANDIDATES_PER_CHUNK = 1 << 20
 FOOTPRINT_WIDTH = 0.5
 
 
-def _candidates(uv_px: np.ndarray, width: int, height: int, grow: float):
+def _candidates(uv_px: np.ndarray, width: int, height: int, grow: float | None):
     """Yield (triangle, x, y) candidate arrays, chunked to bound memory.
 
-    uv_px: (T, 3, 2) corner positions in texel units.
+    uv_px: (T, 3, 2) corner positions in texel units.  grow: texels beyond the corners'
+    bounding box of texel centres; None: exactly the texels whose square meets the box
+    (x + 1 > min and x < max), what conservative coverage keeps.
     """
-    lo = np.floor(uv_px.min(axis=1) - 0.5 - grow).astype(np.int64)
-    hi = np.floor(uv_px.max(axis=1) - 0.5 + grow).astype(np.int64) + 1
+    if grow is None:
+        lo = np.floor(uv_px.min(axis=1)).astype(np.int64)
+        hi = np.ceil(uv_px.max(axis=1)).astype(np.int64) - 1
+    else:
+        lo = np.floor(uv_px.min(axis=1) - 0.5 - grow).astype(np.int64)
+        hi = np.floor(uv_px.max(axis=1) - 0.5 + grow).astype(np.int64) + 1
     lo = np.maximum(lo, 0)
     hi[:, 0] = np.minimum(hi[:, 0], width - 1)
     hi[:, 1] = np.minimum(hi[:, 1], height - 1)
@@ -110,7 +116,7 @@ def rasterize(uv_px: np.ndarray, width: int, height: int) -> Coverage:
     reach = 0.5 * np.stack([np.abs(c - b).sum(axis=1), np.abs(a - c).sum(axis=1), np.abs(b - a).sum(axis=1)],
                            axis=1)
     box_lo, box_hi = uv_px.min(axis=1), uv_px.max(axis=1)
-    for tri, x, y in _candidates(uv_px, width, height, 1.0):
+    for tri, x, y in _candidates(uv_px, width, height, None):
         w, area = _barycentric(uv_px, tri, x, y)
         ok = np.abs(area) > 1e-12
         sign = np.sign(area)[:, None]
