@@ -25,6 +25,12 @@ R2 = (0.7548776662466927, 0.5698402909980532)  # Roberts' R2 low-discrepancy seq
 FOOTPRINT_SEQUENCE = (0.6287067210378087, 0.5385972572236101)
 TEXELS_PER_CHUNK = 1 << 14
 RAYS_PER_BATCH = 1 << 18
+# Adaptive shadow rays for a light with ADAPTIVE_FROM samples or more per texel: the first
+# 1 / ADAPTIVE_SHARE of them everywhere, the rest where their mean's relative standard error
+# exceeds ADAPTIVE_ERROR (a texel wholly lit by a small light, or wholly shadowed, is done).
+ADAPTIVE_FROM = 32
+ADAPTIVE_SHARE = 4
+ADAPTIVE_ERROR = 0.01
 
 
 def sample_cone(axis: np.ndarray, cos_max, u: np.ndarray, basis=None) -> np.ndarray:
@@ -226,16 +232,19 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             step = footprint.step[sl].astype(np.float64)
             slack = 0.5 * (np.linalg.norm(step[:, 0], axis=1) + np.linalg.norm(step[:, 1], axis=1))
             slack += np.linalg.norm(footprint.shift[sl], axis=1)
-        def positions(index, count, samples):
+        def positions(index, count, samples, rotation=None, first=0):
             """Sample positions of the chunk's `count` texels `index` (local), or their sample
-            points alone for a hard light or without footprints."""
+            points alone for a hard light or without footprints: samples first..samples - 1 of
+            the footprint sequence, Cranley-Patterson rotated per texel by ``rotation``
+            (count, 2) (drawn here if None)."""
             points = origin32[index]
             if not (spread and samples > 1):
                 return points
-            # The footprint sequence, Cranley-Patterson rotated per texel.
-            at_steps = (np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(FOOTPRINT_SEQUENCE,
-                                                                                          np.float32)
-            v = np.mod(local_rng.random((count, 2), np.float32)[None] + at_steps[:, None, :], np.float32(1.0))
+            if rotation is None:
+                rotation = local_rng.random((count, 2), np.float32)
+            at_steps = (np.arange(first, samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(
+                FOOTPRINT_SEQUENCE, np.float32)
+            v = np.mod(rotation[None] + at_steps[:, None, :], np.float32(1.0))
             return footprint.sample(np.arange(sl.start, sl.stop)[index], points, v)
 
         for light, samples in jobs:
@@ -257,6 +266,22 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             # (S, count, 2): the R2 sequence, Cranley-Patterson rotated per texel.
             steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
             u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
+            if light is not emitters and samples >= ADAPTIVE_FROM:
+                # A first share of the samples; the rest only where its mean is not yet
+                # within ADAPTIVE_ERROR (penumbrae, large lights near the texel), the same
+                # sequence as all samples at once would take.
+                first = samples // ADAPTIVE_SHARE
+                turn = local_rng.random((count, 2), np.float32)
+                local = np.arange(m)[index]
+                value, error = _light_batch(tracer, positions(local, count, first, turn), nrm32[local], light,
+                                            u[:first], spread=True)
+                more = np.flatnonzero(error > ADAPTIVE_ERROR)
+                if len(more):
+                    at = positions(local[more], len(more), samples, turn[more], first)
+                    rest = _light_batch(tracer, at, nrm32[local[more]], light, u[first:, more])
+                    value[more] = (first * value[more] + (samples - first) * rest) / samples
+                total[local] += value
+                continue
             at = positions(index, count, samples)
             if light is emitters:
                 pick = np.mod(local_rng.random(m, np.float32)[None]
@@ -317,12 +342,21 @@ def _visible(tracer, origin, d, distance, active, casts=True):
     return active & ~blocked
 
 
-def _light_batch(tracer, origin, nrm, light: LightSnapshot, u) -> np.ndarray:
-    """Mean irradiance over S samples per texel, (m, 3) W/m^2.
+def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = False):
+    """Mean irradiance over S samples per texel, (m, 3) W/m^2; with ``spread`` also the
+    relative standard error of that mean, (m,) (0 where every sample gave 0).
 
     origin: (m, 3) float32, or (S, m, 3) one per sample.  nrm: (m, 3) float32.
     u: (S, m, 2) float32.
     """
+    def result(per_sample, scale):  # per_sample (S, m) float64, scale (3,) or (m, 3)
+        mean = per_sample.mean(axis=0)
+        value = mean[:, None] * scale
+        if not spread:
+            return value
+        error = per_sample.std(axis=0) / np.sqrt(len(per_sample))
+        return value, np.where(mean > 0, error / np.maximum(mean, 1e-300), 0.0)
+
     power = np.asarray(light.power, np.float64)
     f32 = np.float32
     if light.kind == "SUN":
@@ -337,7 +371,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u) -> np.ndarray:
             d = np.broadcast_to(to_sun, u.shape[:-1] + (3,))
         cos_r = np.einsum("smk,mk->sm", d, nrm)
         lit = _visible(tracer, origin, d, f32(3e38), cos_r > 0, light.casts_shadows)
-        return np.where(lit, cos_r, 0).mean(axis=0)[:, None].astype(np.float64) * power[None]
+        return result(np.where(lit, cos_r, 0).astype(np.float64), power[None])
 
     o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
     if light.kind in ("POINT", "SPOT"):
@@ -368,7 +402,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u) -> np.ndarray:
         if light.kind == "SPOT":
             factor = factor * spot_attenuation(light, -d.reshape(-1, 3)).reshape(factor.shape)
         lit = _visible(tracer, origin, d, t_hit * f32(1 - 1e-5), factor > 0, light.casts_shadows)
-        return np.where(lit, factor, 0).mean(axis=0)[:, None] * radiance[None]
+        return result(np.broadcast_to(np.where(lit, factor, 0), lit.shape), radiance[None])
 
     # Area light: one-sided, emitting along its direction.
     x = sample_area_light(light, u)
@@ -382,7 +416,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u) -> np.ndarray:
     lit = _visible(tracer, origin, d, dist * f32(1 - 1e-5), active, light.casts_shadows)
     geometry = np.where(lit, cos_r * cos_l / np.maximum(dist2, f32(1e-30)), 0).astype(np.float64)
     geometry = geometry * spread_attenuation(light, np.clip(cos_l, 0, 1).astype(np.float64))
-    return (geometry.mean(axis=0) * light_area(light))[:, None] * area_light_radiance(light)[None]
+    return result(geometry * light_area(light), area_light_radiance(light)[None])
 
 
 def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.ndarray:

@@ -222,3 +222,36 @@ def test_ceiling_texel_half_over_a_flush_lamp_reads_half_its_radiance():
     assert np.all(value[column <= 2] < 0.01)
     assert np.allclose(value[inner & (column >= 4) & (column <= 6)], 1, atol=0.02)
     assert np.allclose(value[inner & (column == 3)], 0.5, atol=0.04)
+
+
+def test_adaptive_shadow_rays_stop_where_lit_or_shadowed_and_keep_the_penumbra_mean():
+    """A sphere light's penumbra across a row of texels, 128 rays each: the first quarter of
+    the rays settles the texels wholly lit (their mean within ADAPTIVE_ERROR) or shadowed;
+    only the penumbra traces the rest.  The result matches every ray traced everywhere within
+    their noise, and the fully lit and shadowed ends exactly.  Measured: 43% of the rays, lit
+    texels within 0.18%, the penumbra's mean 0.001% apart; asserted 60%, 1% and 1%."""
+    big = 100.0
+    verts = np.array([[-big, -big, 2.0], [0, -big, 2.0], [0, big, 2.0], [-big, big, 2.0]])
+    tracer = Tracer(verts, np.array([[0, 1, 2], [0, 2, 3]]))
+    light = LightSnapshot("p", "POINT", np.full(3, 100.0), position=np.array([0.0, 0.0, 4.0]), radius=0.5)
+    x = np.linspace(-2.0, 2.0, 400)
+    points = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
+    normals = np.tile(UP, (len(x), 1))
+    settings = BakeSettings(shadow_samples=128)
+    adaptive = direct.direct_light(tracer, points, normals, normals, [light], None, settings,
+                                   np.random.default_rng(5)).astype(np.float64)[:, 0]
+    adaptive_rays = tracer.ray_count
+    every = direct.ADAPTIVE_FROM
+    try:
+        direct.ADAPTIVE_FROM = 1 << 30
+        full = direct.direct_light(tracer, points, normals, normals, [light], None, settings,
+                                   np.random.default_rng(5)).astype(np.float64)[:, 0]
+    finally:
+        direct.ADAPTIVE_FROM = every
+    full_rays = tracer.ray_count - adaptive_rays
+    assert adaptive_rays < 0.6 * full_rays
+    shadowed, lit = x < -0.6, x > 0.6  # beyond the penumbra of a 0.5 m sphere 2 m above the edge
+    assert np.all(adaptive[shadowed] == 0) and np.all(full[shadowed] == 0)
+    np.testing.assert_allclose(adaptive[lit], full[lit], rtol=0.01)
+    penumbra = ~shadowed & ~lit
+    assert abs(adaptive[penumbra].mean() / full[penumbra].mean() - 1) < 0.01
