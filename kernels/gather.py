@@ -87,7 +87,8 @@ def cluster_shading_points(points, normals, count: int, rng, alpha: float | None
         sample = np.sort(rng.choice(n, POINTS_PER_CLUSTER * count, replace=False))
     p, nrm = points[sample], normals[sample]
     m = len(p)
-    tree = KdTree(p, 4)
+    tree = KdTree(p, 4)  # its order seeds the clusters
+    search = KdTree(p, 16)  # ball queries of about 80 points: larger leaves are 1.6x faster
     run = (np.arange(m) * count) // m  # run of each sorted point
     middle = (np.searchsorted(run, np.arange(count)) + np.searchsorted(run, np.arange(count), side="right")) // 2
     members = tree.order
@@ -104,8 +105,8 @@ def cluster_shading_points(points, normals, count: int, rng, alpha: float | None
     label_of[members] = run
     for _ in range(iterations):
         k = len(centre)
-        c, i, _ = tree.ball(centre, np.full(k, 1.25 * spacing))
-        q = members[i]
+        c, i, _ = search.ball(centre, np.full(k, 1.25 * spacing))
+        q = search.order[i]
         metric = geometric_distance(p[q], nrm[q], centre[c], centre_normal[c], alpha)
         best = _argmin_per_group(q, metric, m)
         found = best >= 0
