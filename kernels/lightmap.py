@@ -172,6 +172,29 @@ def sun_shadow_method(settings: BakeSettings, sun, texels: int) -> str:
     return AUTO_MAP if rays > MAP_COST_IN_RAYS * settings.shadow_map_size ** 2 else "rays"
 
 
+def prim_offsets(casters, usable) -> dict:
+    """{id(mesh): index of its first triangle in the ray scene}: casters' usable triangles in order."""
+    base, offsets = 0, {}
+    for m in casters:
+        offsets[id(m)] = base
+        base += int(usable[id(m)].sum())
+    return offsets
+
+
+def page_images(pages_texels, values):
+    """Per page, the texels' values scattered onto it: ((H, W, C) float32, (H, W) covered) pairs.
+    values: (N, C), the valid texels of every page in order."""
+    offset = 0
+    for page, width, height, cover, valid, uv_page, members in pages_texels:
+        count = int(valid.sum())
+        image = np.zeros((height * width, values.shape[1]), np.float32)
+        mask = np.zeros(height * width, bool)
+        image[cover.texel[valid]] = values[offset:offset + count]
+        mask[cover.texel[valid]] = True
+        offset += count
+        yield image.reshape(height, width, -1), mask.reshape(height, width)
+
+
 def direct_lookup(tracer, casters, targets, usable, pages_texels, light) -> DirectLookup:
     """The direct lightmap pages (dilated by two texels) and, per ray-scene triangle, where it
     lies on them: for gather hits to read (DirectLookup)."""
@@ -179,23 +202,13 @@ def direct_lookup(tracer, casters, targets, usable, pages_texels, light) -> Dire
     prim_page = np.full(count, -1, np.int64)
     prim_uv = np.zeros((count, 3, 2))
     prim_side = np.ones(count)
-    base, prim_base = 0, {}
-    for m in casters:
-        prim_base[id(m)] = base
-        base += int(usable[id(m)].sum())
+    prim_base = prim_offsets(casters, usable)
     pages, covered = [], []
-    offset = 0
-    for index, (page, width, height, cover, valid, uv_page, members) in enumerate(pages_texels):
-        valid_count = int(valid.sum())
-        image = np.zeros((height * width, 3), np.float32)
-        mask = np.zeros(height * width, bool)
-        image[cover.texel[valid]] = light[offset:offset + valid_count]
-        mask[cover.texel[valid]] = True
-        offset += valid_count
-        image, mask = post.dilate(image.reshape(height, width, 3), mask.reshape(height, width), 2)
+    for index, (entry, (image, mask)) in enumerate(zip(pages_texels, page_images(pages_texels, light))):
+        image, mask = post.dilate(image, mask, 2)
         pages.append(image)
         covered.append(mask)
-        for i, uv_px in members:
+        for i, uv_px in entry[-1]:
             m = targets[i]
             ok = usable[id(m)]
             prims = prim_base[id(m)] + np.arange(int(ok.sum()))
@@ -312,10 +325,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
     emitters = None
     if emissive_tris:
         # Each emissive triangle's primitive id in the tracer (casters' usable triangles in order).
-        base, prim_base = 0, {}
-        for m in casters:
-            prim_base[id(m)] = base
-            base += int(usable[id(m)].sum())
+        prim_base = prim_offsets(casters, usable)
         ids = [prim_base[id(m)] + np.cumsum(usable[id(m)])[e] - 1 if id(m) in prim_base
                else np.full(int(e.sum()), -1) for m, e in emissive_tris]
         emitters = direct.EmitterSet(
@@ -394,15 +404,12 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
     pages, coverages, transfer_pages = [], [], []
     sky_reached: set = set()
     offset = 0
-    for page, width, height, cover, valid, uv_page, members in pages_texels:
+    flat_t = None if transfer is None else transfer.reshape(len(transfer), -1)
+    transfer_images = None if transfer is None else page_images(pages_texels, flat_t)
+    for (page, width, height, cover, valid, uv_page, members), (image, mask) in zip(
+            pages_texels, page_images(pages_texels, light)):
         count = int(valid.sum())
-        image = np.zeros((height * width, 3), np.float32)
-        mask = np.zeros(height * width, bool)
-        image[cover.texel[valid]] = light[offset:offset + count]
-        mask[cover.texel[valid]] = True
         offset += count
-        image = image.reshape(height, width, 3)
-        mask = mask.reshape(height, width)
         filled, _ = post.dilate(image, mask, max(settings.padding, 1) + 2)
         seam_a, seam_b = [], []
         for i, uv_px in members:
@@ -415,7 +422,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         pages.append(filled)
         coverages.append(mask)
         if transfer is not None:
-            flat_t = transfer.reshape(len(transfer), -1)
+            t_image, _ = next(transfer_images)
             page_t = flat_t[offset - count:offset]
             # Which objects the sky reaches: a texel with any escaping ray has T_00 > 0.
             lit = np.abs(page_t).max(axis=1) > 0.0 if count else np.zeros(0, bool)
@@ -426,9 +433,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
             if not lit.any():  # no page for what the sky cannot reach
                 transfer_pages.append(None)
                 continue
-            t_image = np.zeros((height * width, flat_t.shape[1]), np.float32)
-            t_image[cover.texel[valid]] = page_t
-            t_image, _ = post.dilate(t_image.reshape(height, width, -1), mask, max(settings.padding, 1) + 2)
+            t_image, _ = post.dilate(t_image, mask, max(settings.padding, 1) + 2)
             t_image = post.stitch_seams(t_image, seam_a, seam_b, nonnegative=False)
             transfer_pages.append(t_image.reshape((height, width) + transfer.shape[1:]))
     phases.end()
