@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cut import KdTree, covered_area
-from .photons import cosine_directions
+from .photons import cosine_fans
 
 R2 = np.array([0.7548776662466927, 0.5698402909980532])  # Roberts' R2 sequence, as direct.py
 RAYS_PER_CHUNK = 1 << 18
@@ -162,10 +162,11 @@ def final_gather(tracer, points, normals, geometric_normals, rays: int, radiance
         sl = slice(start, min(start + per_chunk, k))
         m = sl.stop - sl.start
         rotation = rng.random((m, 1, 2))
-        u = np.mod(rotation + ((np.arange(rays) + 0.5)[:, None] * R2[None])[None], 1.0).reshape(-1, 2)
+        u = np.mod(rotation + ((np.arange(rays) + 0.5)[:, None] * R2[None])[None], 1.0)
         owner = np.repeat(np.arange(m), rays)
-        d = cosine_directions(normals[sl][owner], u)
-        up = np.einsum("ij,ij->i", d, geo[sl][owner]) > 0
+        d = cosine_fans(normals[sl], u)
+        up = (np.einsum("mrj,mj->mr", d, geo[sl]) > 0).ravel()
+        d = d.reshape(-1, 3)
         lift = tracer.offset(points[sl])[:, None].astype(np.float64)
         origin = (points[sl] + geo[sl] * lift)[owner]
         radiance = np.zeros((m * rays, 3))

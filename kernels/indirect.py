@@ -62,6 +62,7 @@ PRESETS = {
 # at preview, 16 texels per cluster and no bound, gathered at 54k clusters in 174 s and 8.0 GB
 # (bench/indirect_kernels.py --scale).  ``clusters`` (a count) overrides both.
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
+CUT_AT_TEXELS = True  # gather hits read the cut's light at the texels where the texels are fewer
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256)
 PHASES = ("photon tracing", "kd-tree", "illumination cut", "direct at gather hits", "irradiance cache",
           "interpolation")
@@ -93,7 +94,7 @@ def _unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 def indirect_light(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle,
-                   settings_dict, rng, progress=None, cancelled=None, sky=None, direct_lookup=None):
+                   settings_dict, rng, progress=None, cancelled=None, sky=None, lightmap_lookup=None):
     """Indirect E / pi at texels, (N, 3) float32, and stats.
 
     points: (N, 3) world, metres.  normals: (N, 3) unit shading normals.
@@ -104,11 +105,13 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     sky: the sky as a photon source (kernels.skylight.SkyPhotonSource) or None.  Its first
     bounce reaches the texels through the sky pass's interreflected transfer, so its photons
     are stored from their first reflection on: the gather adds the sky's bounces 2..N.
-    direct_lookup: None, or a callable returning the bake's direct lightmap
-    (kernels.lightmap.DirectLookup), called only if the hits read it: with direct_at_hits
-    "exact", a gather hit on a baked surface reads its direct light there instead of tracing
-    shadow rays (the lightmap holds the lights' and the emitters' direct light, so only where
-    both would be exact: every emitter in the ray scene).
+    lightmap_lookup: None, or a callable (indirect=None) returning the bake's direct lightmap,
+    with ``indirect`` (N, 3) at the texels as a second field (kernels.lightmap.LightmapLookup),
+    called only if the hits read it.  With direct_at_hits "exact", a gather hit on a baked
+    surface reads its direct light there instead of tracing shadow rays (the lightmap holds
+    the lights' and the emitters' direct light, so only where both would be exact: every
+    emitter in the ray scene).  Where the texels are fewer than the first level's gather
+    rays, the cut is looked up once per texel and the hits read that field instead of the cut.
     Returns None if ``cancelled()`` turns true.  stats["phase_seconds"] uses the 2009 talk's
     phase names; stats also counts photons, cut nodes, clusters and rays.
     """
@@ -128,7 +131,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
              "photon rays": 0, "lights skipped": [], "cut nodes": 0, "cut unresolved": 0,
              "exact estimates": 0, "cut lookups": 0, "exact lookups": 0, "clusters": [], "gather rays": [],
              "visibility rays": 0,
-             "direct rays at hits": 0, "direct lookups at hits": 0}
+             "direct rays at hits": 0, "direct lookups at hits": 0, "cut lookups at texels": 0}
     result = np.zeros((n, 3), np.float32)
     active = [l for l in lights if np.max(l.power) > 0]
     has_emitters = emitters is not None and len(emitters) > 0 and emitters.power > 0
@@ -180,16 +183,32 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             progress(0.3)
 
     hit_settings = BakeSettings(shadow_samples=int(s["shadow_samples"]), emissive_samples=int(s["shadow_samples"]))
+    clusters = s["clusters"]
+    if clusters is None:
+        clusters = min(max(1, -(-n // int(s["texels_per_cluster"]))), int(s["max_clusters"]))
+    clusters = int(clusters)
     # The lightmap's direct light is the lights' and the emitters' together.  Reading it costs
     # about as much as two shadow rays (window room, one soft sun, 1.2M hits: 0.4-0.6 s either
     # way), and it is the texels' many-ray average where the hit's own few rays of a soft
     # light or an emitter are noisy (Cornell box preview 0.0242 -> 0.0230).
     rays_per_hit = (sum(direct.light_sample_count(l, hit_settings) for l in active)
                     + (2 * hit_settings.emissive_samples if has_emitters else 0))
+    direct_from_map = (lightmap_lookup is not None and exact_direct and (emitters_exact or not has_emitters)
+                       and rays_per_hit >= LOOKUP_MIN_RAYS)
+    # A cut lookup per texel, read bilinearly by the hits, costs less than one per hit where
+    # the texels are fewer than the first level's gather rays (the cut's light is smooth; the
+    # contrast test sends hits where it is not back to the cut).
+    cut_from_map = (lightmap_lookup is not None and cut is not None and CUT_AT_TEXELS
+                    and n < clusters * int(s["gather_rays"]))
     lightmap = None
-    if (direct_lookup is not None and exact_direct and (emitters_exact or not has_emitters)
-            and rays_per_hit >= LOOKUP_MIN_RAYS):
-        lightmap = direct_lookup()
+    if direct_from_map or cut_from_map:
+        at_texels = None
+        if cut_from_map:
+            clock = time.perf_counter()
+            at_texels = cut.irradiance(points, geo)[0] / np.pi
+            stats["cut lookups"] += n
+            seconds["illumination cut"] += time.perf_counter() - clock
+        lightmap = lightmap_lookup(at_texels)
     inside = {"seconds": 0.0}
 
     def radiance_at(y, ny, prim):
@@ -200,18 +219,25 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         live = np.flatnonzero(albedo[prim].max(axis=1) > 0)
         y, ny, prim = y[live], ny[live], prim[live]
         e = np.zeros((len(y), 3))
+        fields = lightmap.read(y, ny, prim) if lightmap is not None else []
         if cut is not None:
-            value, exact = cut.irradiance(y, ny)
-            e += value
-            stats["cut lookups"] += len(y)
+            todo = np.arange(len(y))
+            if cut_from_map:
+                from_map, ok = fields[1]
+                e[ok] += from_map[ok]
+                todo = np.flatnonzero(~ok)
+                stats["cut lookups at texels"] += int(ok.sum())
+            value, exact = cut.irradiance(y[todo], ny[todo])
+            e[todo] += value
+            stats["cut lookups"] += len(todo)
             stats["exact lookups"] += int(exact.sum())
         seconds["illumination cut"] += time.perf_counter() - start
         if exact_direct or emitters_exact:
             clock = time.perf_counter()
             rays_before = tracer.ray_count
             traced = np.arange(len(y))
-            if lightmap is not None:
-                from_map, ok = lightmap.irradiance(y, ny, prim)
+            if direct_from_map:
+                from_map, ok = fields[0]
                 e[ok] += from_map[ok]
                 traced = np.flatnonzero(~ok)
                 stats["direct lookups at hits"] += int(ok.sum())
@@ -231,10 +257,6 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         if progress is not None:
             progress(0.3 + 0.7 * fraction)
 
-    clusters = s["clusters"]
-    if clusters is None:
-        clusters = min(max(1, -(-n // int(s["texels_per_cluster"]))), int(s["max_clusters"]))
-    clusters = int(clusters)
     value, cache_stats = gather.irradiance_cache(
         tracer, points, nrm, geo, radiance_at, rng, clusters=clusters, rays=int(s["gather_rays"]),
         accuracy=float(s["accuracy"]), levels=int(s["refine_levels"]), tolerance=float(s["refine_tolerance"]),

@@ -85,16 +85,18 @@ def usable_triangles(mesh: MeshSnapshot) -> np.ndarray:
 LOOKUP_CONTRAST = 0.5  # a hit reads the lightmap where its texels lie within 2x of each other
 
 
-class DirectLookup:
-    """The direct lightmap read back at points on baked triangles: a gather hit there takes
+class LightmapLookup:
+    """Baked texel values read back at points on baked triangles: a gather hit there takes
     the direct light the bake has already computed (the texel's footprint average, bilinear
-    between texel centres) instead of tracing shadow rays of its own.  The blur is at most a
-    texel, seen one bounce away.
+    between texel centres) instead of tracing shadow rays of its own, and the illumination
+    cut's indirect light at the texels instead of a cut lookup of its own.  The blur is at
+    most a texel, seen one bounce away.
 
     prim_page (P,) page of each ray-scene triangle, -1 where it is not baked; prim_uv (P, 3, 2)
     its corners in texels; prim_side (P,) +1 or -1: the side of the triangle's face normal
-    that the lightmap stores (its shading normals' side); pages: (H, W, 3) E / pi, dilated by
-    two texels; covered: (H, W) bool after dilation.
+    that the lightmap stores (its shading normals' side); pages: (H, W, 3 F) E / pi, F fields
+    of three channels (the direct light first), dilated by two texels; covered: (H, W) bool
+    after dilation.
     """
 
     def __init__(self, tracer, prim_page, prim_uv, prim_side, pages, covered):
@@ -117,38 +119,42 @@ class DirectLookup:
         self.prim_offset = uv[:, 0] - np.einsum("pij,pj->pi", self.prim_map, corner[:, 0])
         self.shape = np.array([c.shape for c in covered], np.int64).reshape(-1, 2)  # (pages, 2) height, width
         self.start = np.concatenate([[0], np.cumsum(self.shape[:, 0] * self.shape[:, 1])])
-        self.texels = np.concatenate([p.reshape(-1, 3) for p in pages]) if pages else np.zeros((0, 3), np.float32)
-        self.level = np.where(np.concatenate([c.ravel() for c in covered]), self.texels.sum(axis=1), np.nan) \
-            if pages else np.zeros(0)
+        channels = pages[0].shape[-1] if pages else 3
+        self.fields = channels // 3
+        self.texels = np.concatenate([p.reshape(-1, channels) for p in pages]) if pages \
+            else np.zeros((0, channels), np.float32)
+        # Each field's level (the sum of its channels), NaN on uncovered texels.
+        level = self.texels.reshape(len(self.texels), self.fields, 3).sum(axis=2)
+        mask = np.concatenate([c.ravel() for c in covered]) if pages else np.zeros(0, bool)
+        self.level = np.where(mask[:, None], level, np.nan)
 
-    def irradiance(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
-        """Direct E (H, 3) W/m^2 at hits y (H, 3) with normals ny (H, 3) facing the ray's
-        origin on triangles prim (H,), and ok (H,) bool: False where the triangle is not baked,
-        the hit is on its unbaked side, no covered texel lies next to it, or the texels next to
-        it differ by more than 1 / LOOKUP_CONTRAST."""
-        e = np.zeros((len(y), 3))
+    def read(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
+        """Per field, (E (H, 3) W/m^2, ok (H,) bool) at hits y (H, 3) with normals ny (H, 3)
+        facing the ray's origin on triangles prim (H,).  ok is False where the triangle is not
+        baked, the hit is on its unbaked side, no covered texel lies next to it, or the
+        field's texels next to it differ by more than 1 / LOOKUP_CONTRAST."""
+        out = [(np.zeros((len(y), 3)), np.zeros(len(y), bool)) for _ in range(self.fields)]
         page = self.prim_page[prim]
         side = np.einsum("ij,ij->i", self.tracer.face_normals[prim], ny) * self.prim_side[prim]
         rows = np.flatnonzero((page >= 0) & (side > 0))
-        ok = np.zeros(len(y), bool)
         if len(rows) == 0:
-            return e, ok
+            return out
         tri, page = prim[rows], page[rows]
         at = np.einsum("pij,pj->pi", self.prim_map[tri], y[rows]) + self.prim_offset[tri] - 0.5
         height, width = self.shape[page, 0], self.shape[page, 1]
         x0 = np.floor(at).astype(np.int64)
         t = at - x0
-        total = np.zeros((len(rows), 3))
-        weight = np.zeros(len(rows))
-        low = np.full(len(rows), np.inf)
-        high = np.zeros(len(rows))
+        total = np.zeros((len(rows), 3 * self.fields))
+        weight = np.zeros((len(rows), self.fields))
+        low = np.full((len(rows), self.fields), np.inf)
+        high = np.zeros((len(rows), self.fields))
         for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
             index = (self.start[page] + np.clip(x0[:, 1] + dy, 0, height - 1) * width
                      + np.clip(x0[:, 0] + dx, 0, width - 1))
             level = self.level[index]
             wt = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1])
-            wt = np.where(np.isnan(level), 0.0, wt)
-            total += wt[:, None] * self.texels[index]
+            wt = np.where(np.isnan(level), 0.0, wt[:, None])
+            total += np.repeat(wt, 3, axis=1) * self.texels[index]
             weight += wt
             low = np.fmin(low, level)
             high = np.fmax(high, level)
@@ -156,9 +162,15 @@ class DirectLookup:
         # behind: 40x its visible neighbours in the Cornell box), which their footprint
         # averages: there the hit traces its own rays.
         good = (weight > 0) & (low >= LOOKUP_CONTRAST * high)
-        e[rows[good]] = np.pi * total[good] / weight[good, None]
-        ok[rows[good]] = True
-        return e, ok
+        for f, (e, ok) in enumerate(out):
+            g = good[:, f]
+            e[rows[g]] = np.pi * total[g, 3 * f:3 * f + 3] / weight[g, f, None]
+            ok[rows[g]] = True
+        return out
+
+    def irradiance(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
+        """The first field's (direct light's) E (H, 3) W/m^2 and ok (H,): ``read``."""
+        return self.read(y, ny, prim)[0]
 
 
 def sun_shadow_method(settings: BakeSettings, sun, texels: int) -> str:
@@ -195,16 +207,16 @@ def page_images(pages_texels, values):
         yield image.reshape(height, width, -1), mask.reshape(height, width)
 
 
-def direct_lookup(tracer, casters, targets, usable, pages_texels, light) -> DirectLookup:
-    """The direct lightmap pages (dilated by two texels) and, per ray-scene triangle, where it
-    lies on them: for gather hits to read (DirectLookup)."""
+def lightmap_lookup(tracer, casters, targets, usable, pages_texels, values) -> LightmapLookup:
+    """Pages of texel values (N, 3 F), dilated by two texels, and, per ray-scene triangle,
+    where it lies on them: for gather hits to read (LightmapLookup)."""
     count = len(tracer.triangles)
     prim_page = np.full(count, -1, np.int64)
     prim_uv = np.zeros((count, 3, 2))
     prim_side = np.ones(count)
     prim_base = prim_offsets(casters, usable)
     pages, covered = [], []
-    for index, (entry, (image, mask)) in enumerate(zip(pages_texels, page_images(pages_texels, light))):
+    for index, (entry, (image, mask)) in enumerate(zip(pages_texels, page_images(pages_texels, values))):
         image, mask = post.dilate(image, mask, 2)
         pages.append(image)
         covered.append(mask)
@@ -216,7 +228,7 @@ def direct_lookup(tracer, casters, targets, usable, pages_texels, light) -> Dire
             prim_uv[prims] = uv_px[ok]
             shading = m.corner_normals[ok].sum(axis=1)
             prim_side[prims] = np.where(np.einsum("ij,ij->i", shading, tracer.face_normals[prims]) < 0, -1.0, 1.0)
-    return DirectLookup(tracer, prim_page, prim_uv, prim_side, pages, covered)
+    return LightmapLookup(tracer, prim_page, prim_uv, prim_side, pages, covered)
 
 
 def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,
@@ -363,8 +375,9 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
 
         phases.begin("indirect")
 
-        def lookup(direct_light=light):  # built only if the gather hits read it
-            return direct_lookup(tracer, casters, targets, usable, pages_texels, direct_light)
+        def lookup(indirect=None, direct_light=light):  # built only if the gather hits read it
+            values = direct_light if indirect is None else np.concatenate([direct_light, indirect], axis=1)
+            return lightmap_lookup(tracer, casters, targets, usable, pages_texels, values)
 
         albedo = np.concatenate([m.albedo[usable[id(m)]] for m in casters]).astype(np.float32)
         sky_photons = None
@@ -378,7 +391,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
                                            clusters=settings.clusters, texels_per_cluster=settings.texels_per_cluster,
                                            gather_rays=settings.gather_rays), rng,
                                       progress=phases.report, cancelled=cancelled, sky=sky_photons,
-                                      direct_lookup=lookup)
+                                      lightmap_lookup=lookup)
         if out is None:
             raise Cancelled()
         extra, indirect_stats = out

@@ -44,11 +44,18 @@ TABLE_SIZE = 4097
 
 def cosine_directions(normals: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Cosine-distributed unit directions about unit ``normals`` (N, 3); u (N, 2) in [0, 1): (N, 3)."""
-    r = np.sqrt(u[:, 0])
-    phi = 2 * np.pi * u[:, 1]
-    z = np.sqrt(np.clip(1.0 - u[:, 0], 0.0, None))
+    return cosine_fans(normals, u[:, None, :])[:, 0]
+
+
+def cosine_fans(normals: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Cosine-distributed unit directions, R per point, about unit ``normals`` (N, 3):
+    u (N, R, 2) in [0, 1) -> (N, R, 3); one tangent frame per point, not per ray."""
+    r = np.sqrt(u[..., 0])
+    phi = 2 * np.pi * u[..., 1]
+    z = np.sqrt(np.clip(1.0 - u[..., 0], 0.0, None))
     t, b = orthonormal_basis(normals)
-    return t * (r * np.cos(phi))[:, None] + b * (r * np.sin(phi))[:, None] + normals * z[:, None]
+    return (t[:, None, :] * (r * np.cos(phi))[..., None] + b[:, None, :] * (r * np.sin(phi))[..., None]
+            + normals[:, None, :] * z[..., None])
 
 
 def _directions_about(axis: np.ndarray, cos_t: np.ndarray, phi: np.ndarray) -> np.ndarray:

@@ -495,12 +495,13 @@ def test_lookups_at_the_foot_of_a_wall_read_the_wall_not_the_floor():
     assert abs(on_floor[:, 0].mean() / (len(floor) * flux) - 1) < 0.05
 
 
-def test_gather_hits_read_the_direct_lightmap_bilinearly_on_its_baked_side_only():
-    """DirectLookup: a page holding a linear ramp E / pi = a + b u + c v (bilinear interpolation
+def test_gather_hits_read_the_lightmap_bilinearly_on_its_baked_side_only():
+    """LightmapLookup: a page holding a linear ramp E / pi = a + b u + c v (bilinear interpolation
     is exact for it) is read back at points of a baked triangle as pi x the ramp at their UV;
     the triangle's other side, an unbaked triangle, a page with no covered texel and texels
-    across an edge (a shadow's: 0 beside 1) read nothing (the hit traces shadow rays)."""
-    from kernels.lightmap import DirectLookup
+    across an edge (a shadow's: 0 beside 1) read nothing (the hit traces shadow rays or looks
+    up the cut); with two fields, each is read and tested on its own."""
+    from kernels.lightmap import LightmapLookup
 
     v = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [5, 0, 0], [6, 0, 0], [5, 1, 0]], float)
     tracer = Tracer(v, np.array([[0, 1, 2], [3, 4, 5]]))
@@ -509,7 +510,7 @@ def test_gather_hits_read_the_direct_lightmap_bilinearly_on_its_baked_side_only(
     x, y = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     ramp = 0.2 + 0.03 * x + 0.05 * y
     page = np.repeat(ramp[..., None], 3, axis=2).astype(np.float32)
-    lookup = DirectLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [page], [np.ones((16, 16), bool)])
+    lookup = LightmapLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [page], [np.ones((16, 16), bool)])
     rng = np.random.default_rng(3)
     b = rng.random((200, 2)) * 0.5
     points = np.column_stack([2 * b, np.zeros(200)])
@@ -522,11 +523,20 @@ def test_gather_hits_read_the_direct_lightmap_bilinearly_on_its_baked_side_only(
     assert not ok.any()
     _, ok = lookup.irradiance(points + [5, 0, 0], up, np.ones(200, np.int64))
     assert not ok.any()
-    dark = DirectLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [page], [np.zeros((16, 16), bool)])
+    dark = LightmapLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [page], [np.zeros((16, 16), bool)])
     assert not dark.irradiance(points, up, np.zeros(200, np.int64))[1].any()
     edge = np.repeat((x > 8)[..., None], 3, axis=2).astype(np.float32)
-    shadowed = DirectLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [edge], [np.ones((16, 16), bool)])
+    shadowed = LightmapLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [edge], [np.ones((16, 16), bool)])
     e, ok = shadowed.irradiance(points, up, np.zeros(200, np.int64))
     across = np.abs(at[:, 0] - 8) < 0.5  # its two nearest texel columns, 7 and 8, straddle the edge
     assert across.any() and not ok[across].any() and ok[~across].all()
     np.testing.assert_array_equal(e[ok, 0], np.pi * (at[ok, 0] > 8))
+    # Two fields (the direct light, the cut's light at the texels) are read and tested apart:
+    # the ramp's field reads everywhere, the edge's only away from the edge.
+    both = LightmapLookup(tracer, np.array([0, -1]), uv, np.array([1.0, 1.0]), [np.concatenate([page, edge], axis=2)],
+                          [np.ones((16, 16), bool)])
+    (e_ramp, ok_ramp), (e_edge, ok_edge) = both.read(points, up, np.zeros(200, np.int64))
+    assert ok_ramp.all()
+    np.testing.assert_array_equal(ok_edge, ok)
+    np.testing.assert_allclose(e_ramp[:, 1], np.pi * (0.2 + 0.03 * at[:, 0] + 0.05 * at[:, 1]), rtol=1e-5)
+    np.testing.assert_array_equal(e_edge[ok], e[ok])
