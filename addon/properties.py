@@ -14,9 +14,9 @@ from ..kernels import skylight as sky_model
 # converged Cycles bake, the demo level with diffuse materials; README "Indirect light"): shown
 # in the preset menu's tooltips.
 PRESETS = (
-    ("draft", "Draft", "8 shadow rays, a sun shadow map where it costs less than rays, 100k photons. "
+    ("draft", "Draft", "32 shadow rays, a sun shadow map where it costs less than rays, 100k photons. "
      "Measured: demo level 2.2 s at 5.5% error, Cornell box 1.2 s at 5.2%"),
-    ("preview", "Preview", "32 shadow rays, 300k photons. Measured: demo level 5.6 s at 3.2% error, "
+    ("preview", "Preview", "64 shadow rays, 300k photons. Measured: demo level 5.6 s at 3.2% error, "
      "Cornell box 3.0 s at 2.5%"),
     ("production", "Production", "128 shadow rays, 500k photons. Measured: demo level 15 s at 2.1% error, "
      "Cornell box 6.4 s at 1.4%"),

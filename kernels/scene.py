@@ -132,9 +132,14 @@ class BakeSettings:
 
     @staticmethod
     def preset(name: str, **overrides) -> "BakeSettings":
+        # Shadow rays balance the direct light's noise against the indirect pass's error at
+        # the same preset: with 8 / 32 rays the direct noise had dominated (bench/tradeoff.py,
+        # best-98% error: Cornell box draft 0.052 -> 0.035 with 32 rays for +0.1 s, preview
+        # 0.025 -> 0.020 with 64 for +0.1 s; the demo level preview 0.032 -> 0.028), and
+        # adaptive shadow rays (direct.py) make the extra rays cheap where nothing varies.
         table = {
-            "draft": dict(shadow_samples=8, emissive_samples=8, sun_shadows="auto", sky_rays=32),
-            "preview": dict(shadow_samples=32, emissive_samples=32, sky_rays=64),
+            "draft": dict(shadow_samples=32, emissive_samples=32, sun_shadows="auto", sky_rays=32),
+            "preview": dict(shadow_samples=64, emissive_samples=64, sky_rays=64),
             "production": dict(shadow_samples=128, emissive_samples=128, sky_rays=256),
         }
         if name not in table:
