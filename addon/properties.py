@@ -15,11 +15,11 @@ from ..kernels import skylight as sky_model
 # in the preset menu's tooltips.
 PRESETS = (
     ("draft", "Draft", "32 shadow rays, a sun shadow map where it costs less than rays, 100k photons. "
-     "Measured: demo level 2.2 s at 5.5% error, Cornell box 1.2 s at 5.2%"),
-    ("preview", "Preview", "64 shadow rays, 300k photons. Measured: demo level 5.6 s at 3.2% error, "
-     "Cornell box 3.0 s at 2.5%"),
-    ("production", "Production", "128 shadow rays, 500k photons. Measured: demo level 15 s at 2.1% error, "
-     "Cornell box 6.4 s at 1.4%"),
+     "Measured: demo level 2.4 s at 4.8% error, Cornell box 1.2 s at 3.5%"),
+    ("preview", "Preview", "64 shadow rays, 300k photons. Measured: demo level 6.2 s at 2.8% error, "
+     "Cornell box 2.4 s at 2.0%"),
+    ("production", "Production", "128 shadow rays, 500k photons. Measured: demo level 13 s at 2.1% error, "
+     "Cornell box 5.8 s at 1.4%"),
 )
 
 

@@ -41,9 +41,9 @@ from .scene import BakeError, BakeSettings
 PRESETS = {
     # bench/indirect_kernels.py, 4 bounces, 2 cores: seconds and RMS error against the closed
     # forms for 41k texels in a sphere (point light) / 58k texels in an emissive room:
-    # draft 0.9 s 0.65% / 1.4 s 1.1%; preview 2.4 s 0.39% / 3.2 s 1.0%; production 6.7 s 0.29% /
-    # 8.8 s 0.76%.  The 2009 talk's size (253k triangles, 12 lights, 700k photons, 500k texels)
-    # bakes at preview in 31-34 s and 1.37 GB peak (--scale).
+    # draft 0.85 s 0.65% / 0.95 s 1.1%; preview 2.2 s 0.39% / 3.2 s 1.0%; production 7.2 s 0.29% /
+    # 7.5 s 0.76%.  The 2009 talk's size (253k triangles, 12 lights, 700k photons, 500k texels)
+    # bakes at preview in 27.5 s and 1.35 GB peak (--scale).
     "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, texels_per_cluster=48,
                   max_clusters=1000, gather_rays=64, accuracy=0.4, refine_levels=1, direct_at_hits="exact",
                   shadow_samples=1),
