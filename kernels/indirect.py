@@ -62,7 +62,7 @@ PRESETS = {
 # at preview, 16 texels per cluster and no bound, gathered at 54k clusters in 174 s and 8.0 GB
 # (bench/indirect_kernels.py --scale).  ``clusters`` (a count) overrides both.
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
-CUT_AT_TEXELS = True  # gather hits read the cut's light at the texels where the texels are fewer
+CUT_AT_TEXELS = True  # hits read the cut at the texels where texels are fewer than the first gather rays
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256)
 PHASES = ("photon tracing", "kd-tree", "illumination cut", "direct at gather hits", "irradiance cache",
           "interpolation")
