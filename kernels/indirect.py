@@ -220,13 +220,16 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         y, ny, prim = y[live], ny[live], prim[live]
         e = np.zeros((len(y), 3))
         fields = lightmap.read(y, ny, prim) if lightmap is not None else []
+
+        def from_map(field: int, counter: str) -> np.ndarray:
+            """Add the lightmap field where the hits read it; the rows it could not read."""
+            value, ok = fields[field]
+            e[ok] += value[ok]
+            stats[counter] += int(ok.sum())
+            return np.flatnonzero(~ok)
+
         if cut is not None:
-            todo = np.arange(len(y))
-            if cut_from_map:
-                from_map, ok = fields[1]
-                e[ok] += from_map[ok]
-                todo = np.flatnonzero(~ok)
-                stats["cut lookups at texels"] += int(ok.sum())
+            todo = from_map(1, "cut lookups at texels") if cut_from_map else np.arange(len(y))
             value, exact = cut.irradiance(y[todo], ny[todo])
             e[todo] += value
             stats["cut lookups"] += len(todo)
@@ -235,12 +238,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         if exact_direct or emitters_exact:
             clock = time.perf_counter()
             rays_before = tracer.ray_count
-            traced = np.arange(len(y))
-            if direct_from_map:
-                from_map, ok = fields[0]
-                e[ok] += from_map[ok]
-                traced = np.flatnonzero(~ok)
-                stats["direct lookups at hits"] += int(ok.sum())
+            traced = from_map(0, "direct lookups at hits") if direct_from_map else np.arange(len(y))
             if len(traced):
                 e[traced] += np.pi * direct.direct_light(
                     tracer, y[traced], ny[traced], ny[traced], active if exact_direct else [],
