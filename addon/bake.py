@@ -68,6 +68,8 @@ class BakeJob:
             for key in QUALITY_KNOBS:
                 if overrides.get(key) is None:
                     overrides[key] = getattr(props, key)
+        if overrides.get("bounce_source") is None:
+            overrides["bounce_source"] = props.bounce_source.lower()
         if props.sun_shadows != "PRESET" and overrides.get("sun_shadows") is None:
             overrides["sun_shadows"] = props.sun_shadows.lower()
         camera = self.scene.camera

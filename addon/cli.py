@@ -34,6 +34,9 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
     b.add_argument("--preset", choices=("draft", "preview", "production"))
     b.add_argument("--output", metavar="DIR", help="folder for the lightmap EXR files")
     b.add_argument("--bounces", type=int, default=None, help="0: direct light only")
+    b.add_argument("--bounce-source", choices=("auto", "photons"),
+                   help="bounces 2..N: auto (earlier gather passes over the lightmap where every reflecting "
+                        "surface is baked, photons otherwise) or photons")
     b.add_argument("--save", action="store_true", help="save the .blend after baking")
     b.add_argument("--report", metavar="report.json", help="write per-phase seconds, rays, texels, memory")
     b.add_argument("--sun-shadows", choices=("rays", "pcf", "vsm", "esm", "esm-log", "evsm2", "evsm4", "auto"),
@@ -82,6 +85,7 @@ def run_bake(args) -> dict:
         props.page_size = args.page_size
     overrides = {
         "sun_shadows": args.sun_shadows, "shadow_precision": args.shadow_precision,
+        "bounce_source": args.bounce_source,
         "shadow_map_size": args.shadow_map_size, "cascades": args.cascades,
         **{key: getattr(args, key) for key in ("shadow_samples", "emissive_samples", "sky_rays", "photons",
                                                "cut_threshold", "clusters", "texels_per_cluster",

@@ -241,6 +241,11 @@ class ZenithSceneSettings(Properties):
                ("EVSM4", "EVSM 4", "Exponential variance shadow map, both warps")))
     bounces: IntProperty(name="Bounces", description="Diffuse bounces of indirect light; 0: direct light only",
                          default=0, min=0, max=64)
+    bounce_source: EnumProperty(
+        name="Bounce Light", default="AUTO",
+        items=(("AUTO", "Auto", "Where every surface that reflects light is baked, bounces 2 and up come from "
+                "earlier gather passes over the lightmap (no photons); photons otherwise"),
+               ("PHOTONS", "Photons", "Bounces 2 and up from the photon map and its illumination cut")))
     show_baked: BoolProperty(name="Show Baked Light",
                              description="Materials show albedo x lightmap instead of live lighting",
                              default=True, update=_show_baked_changed)

@@ -138,24 +138,49 @@ class GatherResult:
     rays: int
 
 
-def final_gather(tracer, points, normals, geometric_normals, rays: int, radiance_at, rng) -> GatherResult:
-    """Final gather (Jensen 2001) at points with cosine-distributed rays.
+@dataclass
+class GatherHits:
+    """Where the gather rays of K centres, ``rays`` each, met the scene: ray (H,) index into
+    the K x rays rays, hits (H, 3), normals (H, 3) facing the ray's origin, prim (H,);
+    distance (K,) harmonic mean hit distance (inf where every ray missed); traced rays."""
 
-    E / pi = mean over rays of the radiance L arriving along each ray, because with
-    pdf cos / pi, E = integral of L cos = pi E[L].  radiance_at(hits (H, 3), hit normals
-    (H, 3) facing the ray's origin, triangles (H,)) -> (H, 3) W/(m^2 sr).
-    Directions are stratified: an R2 sequence, rotated per point.  Rays below the
-    geometric surface (shading normals that tilt past it) gather nothing.
-    """
+    count: int
+    rays: int
+    ray: np.ndarray
+    hits: np.ndarray
+    normals: np.ndarray
+    prim: np.ndarray
+    distance: np.ndarray
+    traced: int
+
+    def radiance(self, radiance_at) -> np.ndarray:
+        """radiance_at at the hits, (H, 3), a chunk of RAYS_PER_CHUNK hits at a time."""
+        out = np.zeros((len(self.ray), 3))
+        for start in range(0, len(self.ray), RAYS_PER_CHUNK):
+            sl = slice(start, start + RAYS_PER_CHUNK)
+            out[sl] = radiance_at(self.hits[sl], self.normals[sl], self.prim[sl])
+        return out
+
+    def result(self, radiance: np.ndarray) -> GatherResult:
+        """The centres' E / pi from the radiance (H, 3) arriving along the rays that hit."""
+        full = np.zeros((self.count * self.rays, 3))
+        full[self.ray] = radiance
+        full = full.reshape(self.count, self.rays, 3)
+        noise = full.mean(axis=2).std(axis=1) / np.sqrt(self.rays)
+        return GatherResult(full.mean(axis=1), self.distance, noise, self.traced)
+
+
+def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> GatherHits:
+    """The gather rays of ``final_gather`` traced: cosine-distributed, stratified by an R2
+    sequence rotated per point; rays below the geometric surface are not traced."""
     points = np.asarray(points, np.float64)
     normals = np.asarray(normals, np.float64)
     geo = np.asarray(geometric_normals, np.float64)
     k = len(points)
     rays = max(int(rays), 1)
-    value = np.zeros((k, 3))
-    noise = np.zeros(k)
     inv_distance = np.zeros(k)
     hits = np.zeros(k)
+    parts = []
     traced = 0
     per_chunk = max(1, RAYS_PER_CHUNK // rays)
     for start in range(0, k, per_chunk):
@@ -169,7 +194,6 @@ def final_gather(tracer, points, normals, geometric_normals, rays: int, radiance
         d = d.reshape(-1, 3)
         lift = tracer.offset(points[sl])[:, None].astype(np.float64)
         origin = (points[sl] + geo[sl] * lift)[owner]
-        radiance = np.zeros((m * rays, 3))
         t, prim = tracer.intersect(origin[up], d[up])
         traced += int(up.sum())
         hit = prim >= 0
@@ -179,17 +203,29 @@ def final_gather(tracer, points, normals, geometric_normals, rays: int, radiance
         y = origin[ray_index] + d[ray_index] * t[:, None]
         ny = tracer.face_normals[prim].astype(np.float64)
         ny *= np.where(np.einsum("ij,ij->i", ny, d[ray_index]) > 0, -1.0, 1.0)[:, None]
-        if len(y):
-            radiance[ray_index] = radiance_at(y, ny, prim)
-        radiance = radiance.reshape(m, rays, 3)
-        value[sl] = radiance.mean(axis=1)
-        scalar = radiance.mean(axis=2)
-        noise[sl] = scalar.std(axis=1) / np.sqrt(rays)
+        parts.append((ray_index + start * rays, y, ny, prim))
         inv_distance[sl] = np.bincount(owner[ray_index], 1.0 / np.maximum(t, 1e-300), minlength=m)
         hits[sl] = np.bincount(owner[ray_index], minlength=m)
     with np.errstate(divide="ignore"):
         distance = np.where(hits > 0, hits / np.maximum(inv_distance, 1e-300), np.inf)
-    return GatherResult(value, distance, noise, traced)
+    if parts:
+        ray, y, ny, prim = (np.concatenate(a) for a in zip(*parts))
+    else:
+        ray, y, ny, prim = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
+    return GatherHits(k, rays, ray, y, ny, prim, distance, traced)
+
+
+def final_gather(tracer, points, normals, geometric_normals, rays: int, radiance_at, rng) -> GatherResult:
+    """Final gather (Jensen 2001) at points with cosine-distributed rays.
+
+    E / pi = mean over rays of the radiance L arriving along each ray, because with
+    pdf cos / pi, E = integral of L cos = pi E[L].  radiance_at(hits (H, 3), hit normals
+    (H, 3) facing the ray's origin, triangles (H,)) -> (H, 3) W/(m^2 sr).
+    Directions are stratified: an R2 sequence, rotated per point.  Rays below the
+    geometric surface (shading normals that tilt past it) gather nothing.
+    """
+    hits = trace_gather(tracer, points, normals, geometric_normals, rays, rng)
+    return hits.result(hits.radiance(radiance_at))
 
 
 @dataclass
@@ -248,17 +284,18 @@ class Blend:
         self.noise = np.zeros(n)
         self.visibility_rays = 0
 
-    def add(self, records: Records):
-        """Blend ``records`` into every texel within their validity."""
+    def add(self, records: Records, keep_pairs: bool = False):
+        """Blend ``records`` into every texel within their validity; with ``keep_pairs``, returns the
+        pairs blended, (record (P,), texel (P,), weight (P,)), for ``reblend``."""
         n = len(self.points)
+        kept = []
         if len(records) == 0 or n == 0:
-            return
+            return _pairs(kept)
         a_max = self.accuracy
         reach = a_max * records.radius
         # Batches of records bounded by the texels they can reach.
         estimate = np.cumsum(1.0 + np.pi * reach ** 2 / max(self.texel_area, 1e-300))
         batch = np.floor(estimate / PAIRS_PER_CHUNK).astype(np.int64)
-        scalar_value = records.value.mean(axis=1)
         for part in np.split(np.arange(len(records)), np.flatnonzero(np.diff(batch)) + 1):
             # A texel facing away from a record (n . n_i <= 0) has Ward's error >= 1 > a: the
             # tree's boxes of normals skip its leaves.
@@ -284,12 +321,28 @@ class Blend:
                 keep[np.flatnonzero(far)[blocked]] = False
                 r, texel, eps = r[keep], texel[keep], eps[keep]
             w = 1.0 / np.maximum(eps, 1e-6) - 1.0 / a_max
-            self.weight += np.bincount(texel, w, minlength=n)
-            for c in range(3):
-                self.sum[:, c] += np.bincount(texel, w * records.value[r, c], minlength=n)
-            np.maximum.at(self.high, texel, scalar_value[r])
-            np.minimum.at(self.low, texel, scalar_value[r])
-            np.maximum.at(self.noise, texel, records.noise[r])
+            self._accumulate(r, texel, w, records)
+            if keep_pairs:
+                kept.append((r, texel, w))
+        return _pairs(kept)
+
+    def _accumulate(self, r, texel, w, records: Records):
+        n = len(self.points)
+        self.weight += np.bincount(texel, w, minlength=n)
+        for c in range(3):
+            self.sum[:, c] += np.bincount(texel, w * records.value[r, c], minlength=n)
+        scalar_value = records.value.mean(axis=1)
+        np.maximum.at(self.high, texel, scalar_value[r])
+        np.minimum.at(self.low, texel, scalar_value[r])
+        np.maximum.at(self.noise, texel, records.noise[r])
+
+    def reblend(self, pairs, records: Records):
+        """The blend of only ``records`` over the pairs an earlier ``add`` of records at the same
+        places returned (the same weights, new values), replacing what was blended before."""
+        n = len(self.points)
+        self.weight, self.sum = np.zeros(n), np.zeros((n, 3))
+        self.high, self.low, self.noise = np.full(n, -np.inf), np.full(n, np.inf), np.zeros(n)
+        self._accumulate(*pairs, records)
 
     def result(self, tolerance: float):
         """(value (N, 3), covered (N,), disagree (N,)): disagree where the spread of the values
@@ -300,6 +353,12 @@ class Blend:
         spread = np.where(covered, self.high - self.low, 0.0)
         disagree = covered & (spread > tolerance * np.abs(mean) + 3.0 * np.sqrt(2.0) * self.noise)
         return value, covered, disagree
+
+
+def _pairs(kept):
+    if not kept:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    return tuple(np.concatenate(a) for a in zip(*kept))
 
 
 def fallback(tracer, records: Records, points, normals, geometric_normals, rays_used: list):
@@ -331,7 +390,8 @@ def fallback(tracer, records: Records, points, normals, geometric_normals, rays_
 
 def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rng, clusters: int = 1000,
                      rays: int = 128, accuracy: float = 0.3, levels: int = 2, tolerance: float = 0.15,
-                     budget: float = 4.0, progress=None, cancelled=None):
+                     budget: float = 4.0, progress=None, cancelled=None, passes: int = 0, earlier_at=None,
+                     on_pass=None):
     """Indirect E / pi at every texel, gathered at clusters and interpolated coarse to fine.
 
     Level 0 clusters all texels into ``clusters``; each later level halves the cluster
@@ -340,6 +400,10 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
     [spacing / (2a), 1.5 spacing / a] of their level (Tabellion & Lamorlette 2004 clamp R too):
     each record reaches half its cluster spacing at least and 1.5 spacings at most.
     ``budget``: all levels together gather at most budget x clusters centres.
+    Light that arrives along a ray is radiance_at + earlier_at (earlier_at: None, or a callable
+    like radiance_at).  passes: how many times level 0 is first evaluated on its own, each
+    time handing its texel values (N, 3) to on_pass (which may change what earlier_at
+    returns); level 0's rays and weights are traced and found once for all of them.
     Returns (values (N, 3) float64, stats dict).
     """
     points = np.asarray(points, np.float64)
@@ -360,6 +424,10 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
     visibility = []
     value = np.zeros((n, 3))
     covered = np.zeros(n, bool)
+
+    def arriving(hits: GatherHits, fixed: np.ndarray) -> np.ndarray:
+        return fixed if earlier_at is None else fixed + hits.radiance(earlier_at)
+
     for level in range(levels + 1):
         if len(todo) == 0 or remaining <= 0:
             break
@@ -372,15 +440,36 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
         centres = todo[cluster_shading_points(points[todo], normals[todo], want, rng,
                                               alpha=1.0 / max(spacing, 1e-300))]
         remaining -= len(centres)
-        result = final_gather(tracer, points[centres], normals[centres], geo[centres], rays, radiance_at, rng)
-        radius = np.clip(result.distance, spacing / (2 * accuracy), 1.5 * spacing / accuracy)
-        new = Records(points[centres], normals[centres], geo[centres], result.value, radius, result.noise,
-                      np.full(len(centres), level))
+        hits = trace_gather(tracer, points[centres], normals[centres], geo[centres], rays, rng)
+        fixed = hits.radiance(radiance_at)
+        radius = np.clip(hits.distance, spacing / (2 * accuracy), 1.5 * spacing / accuracy)
+
+        def records_of(result: GatherResult) -> Records:
+            return Records(points[centres], normals[centres], geo[centres], result.value, radius, result.noise,
+                           np.full(len(centres), level))
+
+        new = records_of(hits.result(arriving(hits, fixed)))
+        clock = time.perf_counter()
+        pairs = blend.add(new, keep_pairs=level == 0 and passes > 0)
+        stats["seconds"]["interpolation"] += time.perf_counter() - clock
+        for _ in range(passes if level == 0 else 0):
+            clock = time.perf_counter()
+            early, reached, _ = blend.result(tolerance)
+            lost = np.flatnonzero(~reached)
+            if len(lost):
+                early[lost] = fallback(tracer, new, points[lost], normals[lost], geo[lost], visibility)
+            stats["seconds"]["interpolation"] += time.perf_counter() - clock
+            if cancelled is not None and cancelled():
+                return None, stats
+            on_pass(early)
+            new = records_of(hits.result(arriving(hits, fixed)))
+            clock = time.perf_counter()
+            blend.reblend(pairs, new)
+            stats["seconds"]["interpolation"] += time.perf_counter() - clock
         records = records.extend(new)
         stats["clusters"].append(int(len(centres)))
-        stats["gather rays"].append(int(result.rays))
+        stats["gather rays"].append(int(hits.traced))
         clock = time.perf_counter()
-        blend.add(new)
         value, covered, disagree = blend.result(tolerance)
         stats["seconds"]["interpolation"] += time.perf_counter() - clock
         todo = np.flatnonzero(~covered | disagree)

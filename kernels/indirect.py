@@ -26,6 +26,18 @@ emitters outside the ray scene still use bounce-0 photons.
 Emission at y is not gathered: it is direct light at the texel, which the
 direct pass already holds.  Texels store E / pi, so the result is added to the
 direct lightmap as it is.
+
+Bounce source "auto": where every surface that reflects light is baked (the
+light at any hit can be read from the lightmap), bounces 1..N-1 at y come from
+the gather itself instead of photons: a Jacobi iteration of radiosity's
+gathering form (Cohen & Wallace 1993, ch. 5) with the lightmap as the basis,
+one bounce per pass.  Level 0's gather rays are traced once; pass k re-reads
+their hits with the texels' bounces 1..k-1 from pass k-1
+(gather.irradiance_cache ``passes``), so N bounces cost one set of rays, N - 1
+bilinear reads per hit and the refinement levels of the last pass.  No photon
+is traced.  Where some reflector has no lightmap (a shadows-only caster), a sky
+adds light, or an emitter lies outside the ray scene, the photons of the
+pipeline above are used instead.
 """
 
 from __future__ import annotations
@@ -36,7 +48,7 @@ import numpy as np
 
 from . import direct, gather, photons
 from .cut import IlluminationCut, PhotonEstimate
-from .scene import BakeError, BakeSettings
+from .scene import BOUNCE_SOURCES, BakeError, BakeSettings
 
 PRESETS = {
     # bench/indirect_kernels.py, 4 bounces, 2 cores: seconds and RMS error against the closed
@@ -63,7 +75,8 @@ PRESETS = {
 # (bench/indirect_kernels.py --scale).  ``clusters`` (a count) overrides both.
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
 CUT_AT_TEXELS = True  # hits read the cut at the texels where texels are fewer than the first gather rays
-DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256)
+DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256,
+                bounce_source="auto")
 PHASES = ("photon tracing", "kd-tree", "illumination cut", "direct at gather hits", "irradiance cache",
           "interpolation")
 
@@ -80,6 +93,8 @@ def resolve_settings(settings: dict | None = None) -> dict:
     values["preset"] = name
     if values["direct_at_hits"] not in ("exact", "photons"):
         raise BakeError(f"direct_at_hits must be 'exact' or 'photons', not {values['direct_at_hits']!r}")
+    if values["bounce_source"] not in BOUNCE_SOURCES:
+        raise BakeError(f"bounce source {values['bounce_source']!r}: choose one of {', '.join(BOUNCE_SOURCES)}")
     if values["clusters"] is None and not (int(values["texels_per_cluster"]) >= 1):
         raise BakeError(f"texels per cluster must be 1 or more, got {values['texels_per_cluster']}")
     if int(values["bounces"]) < 0:
@@ -112,6 +127,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     the lights' and the emitters' direct light, so only where both would be exact: every
     emitter in the ray scene).  Where the texels are fewer than the first level's gather
     rays, the cut is looked up once per texel and the hits read that field instead of the cut.
+    With bounce_source "auto" and every reflecting triangle baked, the hits read bounces
+    1..N-1 from earlier passes' texels instead (the module's docstring) and no photon is traced.
     Returns None if ``cancelled()`` turns true.  stats["phase_seconds"] uses the 2009 talk's
     phase names; stats also counts photons, cut nodes, clusters and rays.
     """
@@ -146,8 +163,16 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     emitters_exact = has_emitters and bool(getattr(emitters, "traced", False))
     emitter_first = 1 if emitters_exact else 0
     cut = None
-    lights_emit = bool(active) and bounces - 1 >= first
-    emitters_emit = has_emitters and bounces - 1 >= emitter_first
+    # Where every surface that reflects is baked, the hits of bounce k read bounces 1..k-1
+    # from the lightmap of an earlier gather pass: no photons at all.
+    feedback = (s["bounce_source"] == "auto" and lightmap_lookup is not None and exact_direct and bounces >= 2
+                and (emitters_exact or not has_emitters) and not has_sky)
+    if feedback:
+        probe = lightmap_lookup(np.zeros((n, 3), np.float32))
+        feedback = bool(np.all(probe.prim_page[albedo.max(axis=1) > 0] >= 0))
+    stats["bounce source"] = "lightmap passes" if feedback else "photons"
+    lights_emit = bool(active) and bounces - 1 >= first and not feedback
+    emitters_emit = has_emitters and bounces - 1 >= emitter_first and not feedback
     sky_emit = has_sky and bounces >= 2
     if lights_emit or emitters_emit or sky_emit:
         clock = time.perf_counter()
@@ -210,6 +235,23 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             seconds["illumination cut"] += time.perf_counter() - clock
         lightmap = lightmap_lookup(at_texels)
     inside = {"seconds": 0.0}
+    stats["feedback passes"] = 0
+    stats["feedback lookups"] = 0
+    earlier = {"map": None}
+
+    def on_pass(value):
+        """The texels' bounces so far become what the next pass's hits read."""
+        earlier["map"] = lightmap_lookup(value.astype(np.float32))
+        stats["feedback passes"] += 1
+
+    def earlier_at(y, ny, prim):
+        """Radiance that gather hits reflect of the bounces an earlier pass put in the texels."""
+        out = np.zeros((len(y), 3))
+        if earlier["map"] is not None:
+            value, ok = earlier["map"].read(y, ny, prim, tested=(True, False))[1]
+            out[ok] = albedo[prim[ok]] * value[ok] / np.pi
+            stats["feedback lookups"] += int(ok.sum())
+        return out
 
     def radiance_at(y, ny, prim):
         """Radiance leaving gather hits towards the gather origin: albedo / pi x E(y)."""
@@ -258,7 +300,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     value, cache_stats = gather.irradiance_cache(
         tracer, points, nrm, geo, radiance_at, rng, clusters=clusters, rays=int(s["gather_rays"]),
         accuracy=float(s["accuracy"]), levels=int(s["refine_levels"]), tolerance=float(s["refine_tolerance"]),
-        budget=float(s["cluster_budget"]), progress=cache_progress, cancelled=cancelled)
+        budget=float(s["cluster_budget"]), progress=cache_progress, cancelled=cancelled,
+        passes=bounces - 1 if feedback else 0, earlier_at=earlier_at if feedback else None, on_pass=on_pass)
     if value is None:
         return None
     spent = time.perf_counter() - clock - inside["seconds"]

@@ -128,11 +128,12 @@ class LightmapLookup:
         mask = np.concatenate([c.ravel() for c in covered]) if pages else np.zeros(0, bool)
         self.level = np.where(mask[:, None], level, np.nan)
 
-    def read(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
+    def read(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray, tested=None):
         """Per field, (E (H, 3) W/m^2, ok (H,) bool) at hits y (H, 3) with normals ny (H, 3)
         facing the ray's origin on triangles prim (H,).  ok is False where the triangle is not
-        baked, the hit is on its unbaked side, no covered texel lies next to it, or the
-        field's texels next to it differ by more than 1 / LOOKUP_CONTRAST."""
+        baked, the hit is on its unbaked side, no covered texel lies next to it, or (for the
+        fields ``tested`` (F,) bool marks, default all) the field's texels next to it differ by
+        more than 1 / LOOKUP_CONTRAST."""
         out = [(np.zeros((len(y), 3)), np.zeros(len(y), bool)) for _ in range(self.fields)]
         page = self.prim_page[prim]
         side = np.einsum("ij,ij->i", self.tracer.face_normals[prim], ny) * self.prim_side[prim]
@@ -162,6 +163,8 @@ class LightmapLookup:
         # behind: 40x its visible neighbours in the Cornell box), which their footprint
         # averages: there the hit traces its own rays.
         good = (weight > 0) & (low >= LOOKUP_CONTRAST * high)
+        if tested is not None:
+            good |= (weight > 0) & ~np.asarray(tested, bool)[None, :]
         for f, (e, ok) in enumerate(out):
             g = good[:, f]
             e[rows[g]] = np.pi * total[g, 3 * f:3 * f + 3] / weight[g, f, None]
@@ -389,7 +392,8 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
                                       dict(preset=settings.indirect, bounces=settings.bounces,
                                            photons=settings.photons, cut_threshold=settings.cut_threshold,
                                            clusters=settings.clusters, texels_per_cluster=settings.texels_per_cluster,
-                                           gather_rays=settings.gather_rays), rng,
+                                           gather_rays=settings.gather_rays,
+                                           bounce_source=settings.bounce_source), rng,
                                       progress=phases.report, cancelled=cancelled, sky=sky_photons,
                                       lightmap_lookup=lookup)
         if out is None:

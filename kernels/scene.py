@@ -123,6 +123,7 @@ class BakeSettings:
     clusters: int | None = None  # ... its final-gather cluster count (else texels / texels_per_cluster)
     texels_per_cluster: int | None = None  # ... its texels per final-gather cluster
     gather_rays: int | None = None  # ... its rays per gather
+    bounce_source: str = "auto"  # bounces 2..N: "auto" or "photons" (BOUNCE_SOURCES)
     sun_shadows: str = "rays"  # or a shadow-map filter (pcf, vsm, esm, esm-log, evsm2, evsm4), or auto
     shadow_precision: str = "fp32"
     shadow_map_size: int = 2048
@@ -150,6 +151,7 @@ class BakeSettings:
 
 
 SUN_SHADOW_METHODS = ("rays", "pcf", "vsm", "esm", "esm-log", "evsm2", "evsm4", "auto")
+BOUNCE_SOURCES = ("auto", "photons")  # where gather hits find the light of bounces 1..N-1 (kernels.indirect)
 AUTO_MAP = "evsm4"  # the filter "auto" picks where a map costs less than shadow rays
 # Rendering and filtering an EVSM4 map of size^2 texels costs about as much as this many
 # size^2 shadow rays do in the direct pass: 2.0-2.45 s at 2048^2 (bench/shadowmaps.py, the
@@ -168,6 +170,8 @@ def validate_settings(settings: BakeSettings) -> None:
         raise BakeError(f"texel density must be a positive number of texels per metre, got {settings.texel_density}")
     if settings.sun_shadows not in SUN_SHADOW_METHODS:
         raise BakeError(f"sun shadows {settings.sun_shadows!r}: choose one of {', '.join(SUN_SHADOW_METHODS)}")
+    if settings.bounce_source not in BOUNCE_SOURCES:
+        raise BakeError(f"bounce source {settings.bounce_source!r}: choose one of {', '.join(BOUNCE_SOURCES)}")
     if settings.shadow_precision not in ("fp16", "fp32"):
         raise BakeError(f"shadow precision {settings.shadow_precision!r}: choose fp16 or fp32")
     if not (16 <= settings.shadow_map_size <= 16384):

@@ -540,3 +540,8 @@ def test_gather_hits_read_the_lightmap_bilinearly_on_its_baked_side_only():
     np.testing.assert_array_equal(ok_edge, ok)
     np.testing.assert_allclose(e_ramp[:, 1], np.pi * (0.2 + 0.03 * at[:, 0] + 0.05 * at[:, 1]), rtol=1e-5)
     np.testing.assert_array_equal(e_edge[ok], e[ok])
+    # Untested, a field reads across the edge too (the earlier bounces of the lightmap passes).
+    _, (e_loose, ok_loose) = both.read(points, up, np.zeros(200, np.int64), tested=(True, False))
+    assert ok_loose.all()
+    np.testing.assert_array_equal(e_loose[ok], e[ok])
+    assert np.all((e_loose[across, 0] >= 0) & (e_loose[across, 0] <= np.pi))

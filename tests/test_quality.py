@@ -25,12 +25,14 @@ def test_custom_quality_starts_from_the_preset_and_reaches_the_bake(zenith, empt
     add_light("POINT")
     props.preset = "draft"
     props.photons, props.texels_per_cluster, props.gather_rays, props.shadow_samples = 2000, 50, 16, 3
+    props.bounce_source = "PHOTONS"  # the room is all baked: "auto" would trace no photon
     job = BakeJob(bpy.context, None, str(tmp_path), bounces=2)
     assert (job.settings.photons, job.settings.texels_per_cluster, job.settings.gather_rays,
             job.settings.shadow_samples) == (2000, 50, 16, 3)
     report = job.run_blocking()
     stats = report["indirect"]
     assert stats["settings"]["photons"] == 2000 and stats["settings"]["gather_rays"] == 16
+    assert stats["bounce source"] == "photons"
     assert 1000 <= stats["photons emitted"] <= 2000
     # One cluster per 50 texels to start with, and one more where a cluster spans a crease.
     want = -(-stats["texels"] // 50)
@@ -44,13 +46,17 @@ def test_command_line_quality_options_override_and_bad_ones_fail_in_one_line(zen
     add_light("POINT")
     blend = tmp_path / "room.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
-    ok = run_cli("bake", str(blend), "--preset", "draft", "--bounces", "1", "--photons", "3000", "--gather-rays", "8",
-                 "--clusters", "40", "--output", str(tmp_path / "m"), "--report", str(tmp_path / "r.json"), cwd=tmp_path)
+    ok = run_cli("bake", str(blend), "--preset", "draft", "--bounces", "2", "--photons", "3000", "--gather-rays", "8",
+                 "--clusters", "40", "--bounce-source", "photons", "--output", str(tmp_path / "m"),
+                 "--report", str(tmp_path / "r.json"), cwd=tmp_path)
     assert ok.returncode == 0, ok.stderr
-    settings = json.loads((tmp_path / "r.json").read_text())["indirect"]["settings"]
+    stats = json.loads((tmp_path / "r.json").read_text())["indirect"]
+    settings = stats["settings"]
     assert (settings["photons"], settings["gather_rays"], settings["clusters"]) == (3000, 8, 40)
+    assert stats["bounce source"] == "photons" and 1500 <= stats["photons emitted"] <= 3000
     for args, message in ((("--photons", "0"), "photons"), (("--cut-threshold", "-1"), "cut threshold"),
-                          (("--gather-rays", "many"), "invalid int")):
+                          (("--gather-rays", "many"), "invalid int"),
+                          (("--bounce-source", "radiosity"), "invalid choice")):
         bad = run_cli("bake", str(blend), *args, cwd=tmp_path)
         last = bad.stderr.strip().splitlines()[-1]
         assert bad.returncode == 1 and last.startswith("zenith: error:") and message in last, bad.stderr
