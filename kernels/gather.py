@@ -161,13 +161,26 @@ class GatherHits:
             out[sl] = radiance_at(self.hits[sl], self.normals[sl], self.prim[sl])
         return out
 
+    def readers(self, earlier_at) -> list:
+        """earlier_at's readers of the hits, a chunk of RAYS_PER_CHUNK hits each (``read``)."""
+        return [earlier_at(self.hits[sl], self.normals[sl], self.prim[sl])
+                for sl in (slice(start, start + RAYS_PER_CHUNK) for start in range(0, len(self.ray), RAYS_PER_CHUNK))]
+
+    @staticmethod
+    def read(readers) -> np.ndarray:
+        """The radiance (H, 3) that ``readers`` give now."""
+        return np.concatenate([r() for r in readers]) if readers else np.zeros((0, 3))
+
     def result(self, radiance: np.ndarray) -> GatherResult:
-        """The centres' E / pi from the radiance (H, 3) arriving along the rays that hit."""
-        full = np.zeros((self.count * self.rays, 3))
-        full[self.ray] = radiance
-        full = full.reshape(self.count, self.rays, 3)
-        noise = full.mean(axis=2).std(axis=1) / np.sqrt(self.rays)
-        return GatherResult(full.mean(axis=1), self.distance, noise, self.traced)
+        """The centres' E / pi from the radiance (H, 3) arriving along the rays that hit (a
+        ray that misses brings 0)."""
+        owner = self.ray // self.rays
+        value = np.stack([np.bincount(owner, radiance[:, c], minlength=self.count) for c in range(3)], axis=1)
+        value /= self.rays
+        scalar = radiance.mean(axis=1)
+        square = np.bincount(owner, scalar * scalar, minlength=self.count) / self.rays
+        variance = np.maximum(square - value.mean(axis=1) ** 2, 0.0)
+        return GatherResult(value, self.distance, np.sqrt(variance / self.rays), self.traced)
 
 
 def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> GatherHits:
@@ -400,10 +413,11 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
     [spacing / (2a), 1.5 spacing / a] of their level (Tabellion & Lamorlette 2004 clamp R too):
     each record reaches half its cluster spacing at least and 1.5 spacings at most.
     ``budget``: all levels together gather at most budget x clusters centres.
-    Light that arrives along a ray is radiance_at + earlier_at (earlier_at: None, or a callable
-    like radiance_at).  passes: how many times level 0 is first evaluated on its own, each
-    time handing its texel values (N, 3) to on_pass (which may change what earlier_at
-    returns); level 0's rays and weights are traced and found once for all of them.
+    Light that arrives along a ray is radiance_at + earlier_at: None, or a callable of the same
+    arguments returning a reader, a callable () -> (H, 3) of the radiance as it is now.
+    passes: how many times level 0 is first evaluated on its own, each time handing its texel
+    values (N, 3) to on_pass (which may change what the readers return); level 0's rays,
+    readers and weights are made once for all of them.
     Returns (values (N, 3) float64, stats dict).
     """
     points = np.asarray(points, np.float64)
@@ -425,8 +439,6 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
     value = np.zeros((n, 3))
     covered = np.zeros(n, bool)
 
-    def arriving(hits: GatherHits, fixed: np.ndarray) -> np.ndarray:
-        return fixed if earlier_at is None else fixed + hits.radiance(earlier_at)
 
     for level in range(levels + 1):
         if len(todo) == 0 or remaining <= 0:
@@ -442,13 +454,17 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
         remaining -= len(centres)
         hits = trace_gather(tracer, points[centres], normals[centres], geo[centres], rays, rng)
         fixed = hits.radiance(radiance_at)
+        readers = hits.readers(earlier_at) if earlier_at is not None else None
+
+        def arriving() -> np.ndarray:
+            return fixed if readers is None else fixed + hits.read(readers)
         radius = np.clip(hits.distance, spacing / (2 * accuracy), 1.5 * spacing / accuracy)
 
         def records_of(result: GatherResult) -> Records:
             return Records(points[centres], normals[centres], geo[centres], result.value, radius, result.noise,
                            np.full(len(centres), level))
 
-        new = records_of(hits.result(arriving(hits, fixed)))
+        new = records_of(hits.result(arriving()))
         clock = time.perf_counter()
         pairs = blend.add(new, keep_pairs=level == 0 and passes > 0)
         stats["seconds"]["interpolation"] += time.perf_counter() - clock
@@ -462,7 +478,7 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
             if cancelled is not None and cancelled():
                 return None, stats
             on_pass(early)
-            new = records_of(hits.result(arriving(hits, fixed)))
+            new = records_of(hits.result(arriving()))
             clock = time.perf_counter()
             blend.reblend(pairs, new)
             stats["seconds"]["interpolation"] += time.perf_counter() - clock

@@ -167,9 +167,10 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     # from the lightmap of an earlier gather pass: no photons at all.
     feedback = (s["bounce_source"] == "auto" and lightmap_lookup is not None and exact_direct and bounces >= 2
                 and (emitters_exact or not has_emitters) and not has_sky)
+    earlier = {"map": None}  # the texels' bounces so far, for the passes' hits to read
     if feedback:
-        probe = lightmap_lookup(np.zeros((n, 3), np.float32))
-        feedback = bool(np.all(probe.prim_page[albedo.max(axis=1) > 0] >= 0))
+        earlier["map"] = lightmap_lookup(np.zeros((n, 3), np.float32), direct=False)
+        feedback = bool(np.all(earlier["map"].prim_page[albedo.max(axis=1) > 0] >= 0))
     stats["bounce source"] = "lightmap passes" if feedback else "photons"
     lights_emit = bool(active) and bounces - 1 >= first and not feedback
     emitters_emit = has_emitters and bounces - 1 >= emitter_first and not feedback
@@ -237,21 +238,23 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     inside = {"seconds": 0.0}
     stats["feedback passes"] = 0
     stats["feedback lookups"] = 0
-    earlier = {"map": None}
-
     def on_pass(value):
         """The texels' bounces so far become what the next pass's hits read."""
-        earlier["map"] = lightmap_lookup(value.astype(np.float32))
+        earlier["map"] = lightmap_lookup(value.astype(np.float32), direct=False)
         stats["feedback passes"] += 1
 
     def earlier_at(y, ny, prim):
-        """Radiance that gather hits reflect of the bounces an earlier pass put in the texels."""
-        out = np.zeros((len(y), 3))
-        if earlier["map"] is not None:
-            value, ok = earlier["map"].read(y, ny, prim, tested=(True, False))[1]
-            out[ok] = albedo[prim[ok]] * value[ok] / np.pi
+        """A reader of the radiance that gather hits reflect of the bounces an earlier pass put
+        in the texels (the texels' values are read untested: that light is smooth)."""
+        taps = earlier["map"].taps(y, ny, prim)
+        reflect = albedo[prim] / np.pi
+
+        def read():
+            value, ok = earlier["map"].read_taps(taps, tested=(False,))[0]
             stats["feedback lookups"] += int(ok.sum())
-        return out
+            return np.where(ok[:, None], reflect * value, 0.0)
+
+        return read
 
     def radiance_at(y, ny, prim):
         """Radiance leaving gather hits towards the gather origin: albedo / pi x E(y)."""
@@ -276,7 +279,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             e[todo] += value
             stats["cut lookups"] += len(todo)
             stats["exact lookups"] += int(exact.sum())
-        seconds["illumination cut"] += time.perf_counter() - start
+        seconds["illumination cut" if cut is not None else "direct at gather hits"] += time.perf_counter() - start
         if exact_direct or emitters_exact:
             clock = time.perf_counter()
             rays_before = tracer.ray_count

@@ -134,40 +134,54 @@ class LightmapLookup:
         baked, the hit is on its unbaked side, no covered texel lies next to it, or (for the
         fields ``tested`` (F,) bool marks, default all) the field's texels next to it differ by
         more than 1 / LOOKUP_CONTRAST."""
-        out = [(np.zeros((len(y), 3)), np.zeros(len(y), bool)) for _ in range(self.fields)]
+        return self.read_taps(self.taps(y, ny, prim), tested)
+
+    def taps(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
+        """Where hits read the pages, for ``read_taps``: (hits (H,), rows (R,) of the hits on a
+        baked side, texels (R, 4) int32, bilinear weights (R, 4)).  They hold for every lookup
+        built on the same pages, whatever their values."""
         page = self.prim_page[prim]
         side = np.einsum("ij,ij->i", self.tracer.face_normals[prim], ny) * self.prim_side[prim]
         rows = np.flatnonzero((page >= 0) & (side > 0))
-        if len(rows) == 0:
-            return out
         tri, page = prim[rows], page[rows]
         at = np.einsum("pij,pj->pi", self.prim_map[tri], y[rows]) + self.prim_offset[tri] - 0.5
         height, width = self.shape[page, 0], self.shape[page, 1]
         x0 = np.floor(at).astype(np.int64)
         t = at - x0
+        index = np.empty((len(rows), 4), np.int32)
+        weight = np.empty((len(rows), 4))
+        for c, (dx, dy) in enumerate(((0, 0), (1, 0), (0, 1), (1, 1))):
+            index[:, c] = (self.start[page] + np.clip(x0[:, 1] + dy, 0, height - 1) * width
+                           + np.clip(x0[:, 0] + dx, 0, width - 1))
+            weight[:, c] = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1])
+        return len(y), rows, index, weight
+
+    def read_taps(self, taps, tested=None):
+        """``read`` at hits whose ``taps`` are known."""
+        count, rows, index, weight = taps
+        out = [(np.zeros((count, 3)), np.zeros(count, bool)) for _ in range(self.fields)]
+        if len(rows) == 0:
+            return out
         total = np.zeros((len(rows), 3 * self.fields))
-        weight = np.zeros((len(rows), self.fields))
+        wsum = np.zeros((len(rows), self.fields))
         low = np.full((len(rows), self.fields), np.inf)
         high = np.zeros((len(rows), self.fields))
-        for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
-            index = (self.start[page] + np.clip(x0[:, 1] + dy, 0, height - 1) * width
-                     + np.clip(x0[:, 0] + dx, 0, width - 1))
-            level = self.level[index]
-            wt = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1])
-            wt = np.where(np.isnan(level), 0.0, wt[:, None])
-            total += np.repeat(wt, 3, axis=1) * self.texels[index]
-            weight += wt
+        for c in range(4):
+            level = self.level[index[:, c]]
+            wt = np.where(np.isnan(level), 0.0, weight[:, c, None])
+            total += np.repeat(wt, 3, axis=1) * self.texels[index[:, c]]
+            wsum += wt
             low = np.fmin(low, level)
             high = np.fmax(high, level)
         # Texels that differ hold an edge (a shadow, the ceiling a flush lamp lights from
         # behind: 40x its visible neighbours in the Cornell box), which their footprint
         # averages: there the hit traces its own rays.
-        good = (weight > 0) & (low >= LOOKUP_CONTRAST * high)
+        good = (wsum > 0) & (low >= LOOKUP_CONTRAST * high)
         if tested is not None:
-            good |= (weight > 0) & ~np.asarray(tested, bool)[None, :]
+            good |= (wsum > 0) & ~np.asarray(tested, bool)[None, :]
         for f, (e, ok) in enumerate(out):
             g = good[:, f]
-            e[rows[g]] = np.pi * total[g, 3 * f:3 * f + 3] / weight[g, f, None]
+            e[rows[g]] = np.pi * total[g, 3 * f:3 * f + 3] / wsum[g, f, None]
             ok[rows[g]] = True
         return out
 
@@ -378,9 +392,10 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
 
         phases.begin("indirect")
 
-        def lookup(indirect=None, direct_light=light):  # built only if the gather hits read it
-            values = direct_light if indirect is None else np.concatenate([direct_light, indirect], axis=1)
-            return lightmap_lookup(tracer, casters, targets, usable, pages_texels, values)
+        def lookup(indirect=None, direct=True, direct_light=light):  # built only if the gather hits read it
+            values = [direct_light] if direct else []
+            values += [] if indirect is None else [indirect]
+            return lightmap_lookup(tracer, casters, targets, usable, pages_texels, np.concatenate(values, axis=1))
 
         albedo = np.concatenate([m.albedo[usable[id(m)]] for m in casters]).astype(np.float32)
         sky_photons = None
