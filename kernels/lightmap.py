@@ -6,6 +6,7 @@ back pages of float32 texels plus each object's page and UVs.
 
 from __future__ import annotations
 
+import copy
 import resource
 import time
 from dataclasses import dataclass, field
@@ -117,6 +118,15 @@ class LightmapLookup:
                            axis=1) / np.where(det > 0, det, 1.0)[:, None, None]
         self.prim_map = np.einsum("pij,pjk,plk->pil", uv_edges, inverse, edges)  # (P, 2, 3)
         self.prim_offset = uv[:, 0] - np.einsum("pij,pj->pi", self.prim_map, corner[:, 0])
+        self._set_pages(pages, covered)
+
+    def with_pages(self, pages, covered) -> "LightmapLookup":
+        """The same triangles' places on pages of other values (the same page sizes)."""
+        other = copy.copy(self)
+        other._set_pages(pages, covered)
+        return other
+
+    def _set_pages(self, pages, covered):
         self.shape = np.array([c.shape for c in covered], np.int64).reshape(-1, 2)  # (pages, 2) height, width
         self.start = np.concatenate([[0], np.cumsum(self.shape[:, 0] * self.shape[:, 1])])
         channels = pages[0].shape[-1] if pages else 3
@@ -224,19 +234,23 @@ def page_images(pages_texels, values):
         yield image.reshape(height, width, -1), mask.reshape(height, width)
 
 
-def lightmap_lookup(tracer, casters, targets, usable, pages_texels, values) -> LightmapLookup:
+def lightmap_lookup(tracer, casters, targets, usable, pages_texels, values, like=None) -> LightmapLookup:
     """Pages of texel values (N, 3 F), dilated by two texels, and, per ray-scene triangle,
-    where it lies on them: for gather hits to read (LightmapLookup)."""
+    where it lies on them: for gather hits to read (LightmapLookup).  like: an earlier lookup
+    of the same bake, whose triangles' places are kept (only the values are new)."""
+    pages, covered = [], []
+    for image, mask in page_images(pages_texels, values):
+        image, mask = post.dilate(image, mask, 2)
+        pages.append(image)
+        covered.append(mask)
+    if like is not None:
+        return like.with_pages(pages, covered)
     count = len(tracer.triangles)
     prim_page = np.full(count, -1, np.int64)
     prim_uv = np.zeros((count, 3, 2))
     prim_side = np.ones(count)
     prim_base = prim_offsets(casters, usable)
-    pages, covered = [], []
-    for index, (entry, (image, mask)) in enumerate(zip(pages_texels, page_images(pages_texels, values))):
-        image, mask = post.dilate(image, mask, 2)
-        pages.append(image)
-        covered.append(mask)
+    for index, entry in enumerate(pages_texels):
         for i, uv_px in entry[-1]:
             m = targets[i]
             ok = usable[id(m)]
@@ -392,10 +406,16 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
 
         phases.begin("indirect")
 
+        built = []  # the first lookup, whose triangles' places the others keep
+
         def lookup(indirect=None, direct=True, direct_light=light):  # built only if the gather hits read it
             values = [direct_light] if direct else []
             values += [] if indirect is None else [indirect]
-            return lightmap_lookup(tracer, casters, targets, usable, pages_texels, np.concatenate(values, axis=1))
+            made = lightmap_lookup(tracer, casters, targets, usable, pages_texels, np.concatenate(values, axis=1),
+                                   like=built[0] if built else None)
+            if not built:
+                built.append(made)
+            return made
 
         albedo = np.concatenate([m.albedo[usable[id(m)]] for m in casters]).astype(np.float32)
         sky_photons = None
