@@ -82,7 +82,7 @@ def _box_distance2(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Squared distance from points to axis-aligned boxes (0 inside; inf for empty boxes)."""
     with np.errstate(invalid="ignore"):
         d = x - np.minimum(np.maximum(x, lo), hi)
-        d2 = np.einsum("ij,ij->i", d, d)
+        d2 = np.einsum("ij,ij->i", d, d, optimize=True)
     return np.where(np.isnan(d2), np.inf, d2)
 
 
@@ -190,7 +190,7 @@ class KdTree:
                 node = (2 * node[:, None] + np.array([0, 1])).ravel()
         x = queries[q]
         corner = np.maximum(np.abs(x - self.lo[self.depth][node]), np.abs(x - self.hi[self.depth][node]))
-        return q, node, near2, np.einsum("ij,ij->i", corner, corner)
+        return q, node, near2, np.einsum("ij,ij->i", corner, corner, optimize=True)
 
     def _points(self, queries, q, leaf, r2, facing):
         """The points of leaves ``leaf`` within squared distance r2 (Q,) of their queries ``q``."""
@@ -198,10 +198,10 @@ class KdTree:
         index, owner = _expand(bounds[leaf], bounds[leaf + 1] - bounds[leaf])
         q = q[owner]
         diff = self.sorted_points[index] - queries[q]
-        d2 = np.einsum("ij,ij->i", diff, diff)
+        d2 = np.einsum("ij,ij->i", diff, diff, optimize=True)
         keep = d2 <= r2[q]
         if facing is not None:
-            keep &= np.einsum("ij,ij->i", self.sorted_normals[index], facing[q]) > 0
+            keep &= np.einsum("ij,ij->i", self.sorted_normals[index], facing[q], optimize=True) > 0
         return q[keep], index[keep], d2[keep]
 
     def ball(self, queries: np.ndarray, radius: np.ndarray, facing: np.ndarray | None = None):
@@ -432,7 +432,7 @@ def disc_coverage(tracer, points: np.ndarray, normals: np.ndarray, radius: np.nd
     down = np.repeat(-normals, probes, axis=0)
     _, prim = tracer.intersect(origin, down, np.repeat(2.0 * radius, probes).astype(np.float32))
     hit = prim >= 0
-    facing = np.abs(np.einsum("ij,ij->i", tracer.face_normals[np.maximum(prim, 0)], down)) >= 0.5
+    facing = np.abs(np.einsum("ij,ij->i", tracer.face_normals[np.maximum(prim, 0)], down, optimize=True)) >= 0.5
     covered = (hit & facing).reshape(n, probes).mean(axis=1)
     return np.where(radius > 0, np.maximum(covered, 1.0 / probes), 1.0)
 
@@ -525,13 +525,13 @@ class IlluminationCut:
         area, centroid = covered_area(pts, owner, len(nodes))
         # Representative: the photon nearest the centroid (a real surface point with a real normal).
         d = pts - centroid[owner]
-        d2 = np.einsum("ij,ij->i", d, d)
+        d2 = np.einsum("ij,ij->i", d, d, optimize=True)
         pick = np.lexsort((d2, owner))
         first = pick[np.searchsorted(owner[pick], np.arange(len(nodes)))]
         rep = index[first]
         centre = p.tree.sorted_points[rep]
         normal = p.normals[rep]
-        facing = np.einsum("ij,ij->i", p.normals[index], normal[owner]) > 0
+        facing = np.einsum("ij,ij->i", p.normals[index], normal[owner], optimize=True) > 0
         flux = np.stack([np.bincount(owner, p.flux[index, c] * facing, minlength=len(nodes)) for c in range(3)], axis=1)
         e_node = flux / np.maximum(area, TINY)[:, None]
         e_exact, r_k = p.irradiance(centre, normal, at_photons=True)
@@ -542,7 +542,7 @@ class IlluminationCut:
         # would stand for the wrong surface near it.  Stop at nodes no bigger than the exact
         # estimate's own disc: below that the two differ by photon noise only.
         least = np.full(len(nodes), np.inf)
-        np.minimum.at(least, owner, np.einsum("ij,ij->i", p.normals[index], normal[owner]))
+        np.minimum.at(least, owner, np.einsum("ij,ij->i", p.normals[index], normal[owner], optimize=True))
         agree = (area > 0) & (error <= self.threshold * top) & (least >= COHERENT)
         ok = (self.threshold > 0) & (agree | (photons <= p.k))
         # Support: SUPPORT x the farthest of the node's photons from its representative, so
@@ -550,7 +550,7 @@ class IlluminationCut:
         # support that shrank with it would weight dim nodes up.)
         reach = pts - centre[owner]
         farthest = np.zeros(len(nodes))
-        np.maximum.at(farthest, owner, np.einsum("ij,ij->i", reach, reach))
+        np.maximum.at(farthest, owner, np.einsum("ij,ij->i", reach, reach, optimize=True))
         support = SUPPORT * np.sqrt(farthest)
         support = np.maximum(support, 1e-12 * max(float(np.abs(centre).max()), 1.0))
         # An accepted node holds more photons than one exact estimate averages: its value is the
@@ -584,7 +584,7 @@ class IlluminationCut:
         centroid = np.stack([np.bincount(group, pts[:, c], minlength=groups) for c in range(3)], axis=1)
         centroid /= count[:, None]
         d = pts - centroid[group]
-        d2 = np.einsum("ij,ij->i", d, d)
+        d2 = np.einsum("ij,ij->i", d, d, optimize=True)
         best = np.full(groups, np.inf)
         np.minimum.at(best, group, d2)
         winner = np.flatnonzero(d2 <= best[group])
@@ -594,7 +594,7 @@ class IlluminationCut:
         value, r_k = p.irradiance(centre, normal, at_photons=True)
         reach = pts - centre[group]
         farthest = np.zeros(groups)
-        np.maximum.at(farthest, group, np.einsum("ij,ij->i", reach, reach))
+        np.maximum.at(farthest, group, np.einsum("ij,ij->i", reach, reach, optimize=True))
         # A group of a few photons reaches as far as its estimate's disc.
         support = np.maximum(SUPPORT * np.sqrt(farthest), r_k)
         support = np.maximum(support, 1e-12 * max(float(np.abs(centre).max()), 1.0))
@@ -738,5 +738,5 @@ class IlluminationCut:
         exact = np.any(unresolved > 0, axis=1)
         missed = ~np.any(w > 0, axis=1)
         w = (w - unresolved).astype(np.float64)  # unresolved nodes: weight 0
-        value = np.stack([np.einsum("ij,ij->i", w, self._value[k][table]) for k in range(3)], axis=1)
+        value = np.stack([np.einsum("ij,ij->i", w, self._value[k][table], optimize=True) for k in range(3)], axis=1)
         return value / np.maximum(w.sum(axis=1), TINY)[:, None], exact, missed

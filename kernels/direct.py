@@ -318,8 +318,8 @@ def may_reach(light: LightSnapshot, origin: np.ndarray, nrm: np.ndarray, slack=N
     if light.kind == "AREA":
         bound = 0.5 * np.hypot(light.size_u, light.size_v)
         in_front = (origin - centre[None]) @ np.asarray(light.direction, np.float64) > -slack
-        return in_front & (np.einsum("mk,mk->m", nrm, to_light) > -bound - slack)
-    reach = np.einsum("mk,mk->m", nrm, to_light) > -light.radius - slack - 1e-9
+        return in_front & (np.einsum("mk,mk->m", nrm, to_light, optimize=True) > -bound - slack)
+    reach = np.einsum("mk,mk->m", nrm, to_light, optimize=True) > -light.radius - slack - 1e-9
     if light.kind == "SPOT" and light.spot_size < np.pi:
         dist = np.maximum(np.linalg.norm(to_light, axis=1), 1e-30)
         widen = np.arcsin(np.clip((light.radius + slack) / dist, 0, 1))
@@ -369,7 +369,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
                             basis=(t[0].astype(f32), b[0].astype(f32)))
         else:
             d = np.broadcast_to(to_sun, u.shape[:-1] + (3,))
-        cos_r = np.einsum("smk,mk->sm", d, nrm)
+        cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
         lit = _visible(tracer, origin, d, f32(3e38), cos_r > 0, light.casts_shadows)
         return result(np.where(lit, cos_r, 0).astype(np.float64), power[None])
 
@@ -377,7 +377,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
     if light.kind in ("POINT", "SPOT"):
         centre = np.asarray(light.position, np.float32)
         to_light = centre - o
-        dist = np.sqrt(np.einsum("...k,...k->...", to_light, to_light))
+        dist = np.sqrt(np.einsum("...k,...k->...", to_light, to_light, optimize=True))
         axis = to_light / np.maximum(dist, f32(1e-30))[..., None]
         r = f32(light.radius)
         if r > 0:
@@ -388,7 +388,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
             cos_max = np.sqrt(np.clip(1 - sin_max * sin_max, 0, None))
             t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
             d = sample_cone(axis, cos_max, u, basis=(t.astype(f32).reshape(axis.shape), b.astype(f32).reshape(axis.shape)))
-            along = np.einsum("...k,...k->...", d, axis) * dist_c
+            along = np.einsum("...k,...k->...", d, axis, optimize=True) * dist_c
             t_hit = along - np.sqrt(np.clip(along * along - dist_c * dist_c + r * r, 0, None))
             radiance = power / (4 * np.pi**2 * float(r) ** 2)
             solid = 2 * np.pi * (1 - cos_max.astype(np.float64))  # solid angle, (1 or S, m)
@@ -397,7 +397,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
             t_hit = np.broadcast_to(dist, u.shape[:-1])
             radiance = power / (4 * np.pi)
             solid = 1.0 / np.maximum(dist.astype(np.float64) ** 2, 1e-300)
-        cos_r = np.einsum("smk,mk->sm", d, nrm)
+        cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
         factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * solid
         if light.kind == "SPOT":
             factor = factor * spot_attenuation(light, -d.reshape(-1, 3)).reshape(factor.shape)
@@ -407,10 +407,10 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
     # Area light: one-sided, emitting along its direction.
     x = sample_area_light(light, u)
     to_light = x - o
-    dist2 = np.einsum("smk,smk->sm", to_light, to_light)
+    dist2 = np.einsum("smk,smk->sm", to_light, to_light, optimize=True)
     dist = np.sqrt(dist2)
     d = to_light / np.maximum(dist, f32(1e-30))[..., None]
-    cos_r = np.einsum("smk,mk->sm", d, nrm)
+    cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
     cos_l = -(d @ np.asarray(light.direction, np.float32))
     active = (cos_r > 0) & (cos_l > 0)
     lit = _visible(tracer, origin, d, dist * f32(1 - 1e-5), active, light.casts_shadows)
@@ -432,11 +432,11 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.nda
     """
     x, ln, radiance, pdf, _ = emitters.sample(u, pick)
     to_light = x - (origin if origin.ndim == 3 else origin[None])
-    dist2 = np.einsum("smk,smk->sm", to_light, to_light)
+    dist2 = np.einsum("smk,smk->sm", to_light, to_light, optimize=True)
     dist = np.sqrt(dist2)
     d = to_light / np.maximum(dist, np.float32(1e-30))[..., None]
-    cos_r = np.einsum("smk,mk->sm", d, nrm)
-    cos_l = np.abs(np.einsum("smk,smk->sm", ln.astype(np.float32), d))
+    cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
+    cos_l = np.abs(np.einsum("smk,smk->sm", ln.astype(np.float32), d, optimize=True))
     active = (cos_r > 0) & (cos_l > 0) & (dist > 0)
     # Stop short of the emitter so it does not shadow itself.
     stop = dist - 2 * tracer.offset(x.reshape(-1, 3)).reshape(dist.shape)
@@ -466,7 +466,7 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.nda
     hit = index >= 0
     if np.any(hit):
         k = np.maximum(index, 0)
-        cos_e = np.abs(np.einsum("smk,smk->sm", emitters.normal[k].astype(np.float32), w))
+        cos_e = np.abs(np.einsum("smk,smk->sm", emitters.normal[k].astype(np.float32), w, optimize=True))
         t2 = t_hit.reshape(samples, -1).astype(np.float64) ** 2
         p_light = emitters.area_pdf(k) * t2 / np.maximum(cos_e, 1e-12)
         p_cos = z.astype(np.float64) / np.pi  # cos / pi for the sampled direction

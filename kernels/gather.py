@@ -46,8 +46,8 @@ def surface_area(tree: KdTree) -> float:
 def geometric_distance(x, n, centre, centre_normal, alpha):
     """Wang et al. 2009's variation between shading points: alpha |x - x_k| + sqrt(2 - 2 n . n_k)."""
     diff = x - centre
-    d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    return alpha * d + np.sqrt(np.clip(2.0 - 2.0 * np.einsum("ij,ij->i", n, centre_normal), 0.0, None))
+    d = np.sqrt(np.einsum("ij,ij->i", diff, diff, optimize=True))
+    return alpha * d + np.sqrt(np.clip(2.0 - 2.0 * np.einsum("ij,ij->i", n, centre_normal, optimize=True), 0.0, None))
 
 
 def _argmin_per_group(group, value, groups):
@@ -93,7 +93,7 @@ def cluster_shading_points(points, normals, count: int, rng, alpha: float | None
     middle = (np.searchsorted(run, np.arange(count)) + np.searchsorted(run, np.arange(count), side="right")) // 2
     members = tree.order
     seeds = members[middle]
-    cos = np.einsum("ij,ij->i", nrm[members], nrm[seeds][run])
+    cos = np.einsum("ij,ij->i", nrm[members], nrm[seeds][run], optimize=True)
     worst = _argmin_per_group(run, cos, count)
     spread = np.sqrt(np.clip(2 - 2 * cos[worst], 0, None)) > normal_split
     seeds = np.concatenate([seeds, members[worst[spread]]])
@@ -203,7 +203,7 @@ def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> 
         u = np.mod(rotation + ((np.arange(rays) + 0.5)[:, None] * R2[None])[None], 1.0)
         owner = np.repeat(np.arange(m), rays)
         d = cosine_fans(normals[sl], u)
-        up = (np.einsum("mrj,mj->mr", d, geo[sl]) > 0).ravel()
+        up = (np.matmul(d, geo[sl][:, :, None])[..., 0] > 0).ravel()
         d = d.reshape(-1, 3)
         lift = tracer.offset(points[sl])[:, None].astype(np.float64)
         origin = (points[sl] + geo[sl] * lift)[owner]
@@ -214,8 +214,8 @@ def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> 
         t = t[hit].astype(np.float64)
         prim = prim[hit]
         y = origin[ray_index] + d[ray_index] * t[:, None]
-        ny = tracer.face_normals[prim].astype(np.float64)
-        ny *= np.where(np.einsum("ij,ij->i", ny, d[ray_index]) > 0, -1.0, 1.0)[:, None]
+        ny = np.take(tracer.face_normals, prim, axis=0).astype(np.float64)
+        ny *= np.where(np.einsum("ij,ij->i", ny, d[ray_index], optimize=True) > 0, -1.0, 1.0)[:, None]
         parts.append((ray_index + start * rays, y, ny, prim))
         inv_distance[sl] = np.bincount(owner[ray_index], 1.0 / np.maximum(t, 1e-300), minlength=m)
         hits[sl] = np.bincount(owner[ray_index], minlength=m)
@@ -270,8 +270,8 @@ class Records:
 def ward_error(x, n, position, normal, radius):
     """Ward 1988's error of using a record at x: |x - x_i| / R_i + sqrt(1 - n . n_i)."""
     diff = x - position
-    d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    return d / radius + np.sqrt(np.clip(1.0 - np.einsum("ij,ij->i", n, normal), 0.0, None)), d
+    d = np.sqrt(np.einsum("ij,ij->i", diff, diff, optimize=True))
+    return d / radius + np.sqrt(np.clip(1.0 - np.einsum("ij,ij->i", n, normal, optimize=True), 0.0, None)), d
 
 
 class Blend:
@@ -327,7 +327,7 @@ class Blend:
                 start = start + self.geometric[texel[far]] * lift
                 end = records.position[r[far]] + records.geometric[r[far]] * lift
                 seg = end - start
-                length = np.sqrt(np.einsum("ij,ij->i", seg, seg))
+                length = np.sqrt(np.einsum("ij,ij->i", seg, seg, optimize=True))
                 blocked = self.tracer.occluded(start, seg / np.maximum(length, 1e-300)[:, None], length)
                 self.visibility_rays += len(start)
                 keep = np.ones(len(r), bool)

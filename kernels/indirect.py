@@ -139,7 +139,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (n, 3))
     geo = _unit(np.asarray(geometric_normals, np.float64).reshape(-1, 3), up)
     nrm = _unit(np.asarray(normals, np.float64).reshape(-1, 3), geo)
-    geo = geo * np.where(np.einsum("ij,ij->i", geo, nrm) < 0, -1.0, 1.0)[:, None]
+    geo = geo * np.where(np.einsum("ij,ij->i", geo, nrm, optimize=True) < 0, -1.0, 1.0)[:, None]
     albedo = np.nan_to_num(np.clip(np.asarray(albedo_per_triangle, np.float64).reshape(-1, 3), 0.0, 1.0))
     if len(albedo) != len(tracer.triangles):
         raise BakeError(f"albedo has {len(albedo)} triangles, the ray scene {len(tracer.triangles)}")

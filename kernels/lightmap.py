@@ -110,14 +110,14 @@ class LightmapLookup:
         edges = np.stack([corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0]], axis=2)  # (P, 3, 2)
         uv = np.asarray(prim_uv, np.float64)
         uv_edges = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], axis=2)  # (P, 2, 2)
-        gram = np.einsum("pki,pkj->pij", edges, edges)
+        gram = np.einsum("pki,pkj->pij", edges, edges, optimize=True)
         det = gram[:, 0, 0] * gram[:, 1, 1] - gram[:, 0, 1] ** 2
         usable = self.prim_page >= 0
         self.prim_page = np.where(usable & (det > 0), self.prim_page, -1)
         inverse = np.stack([np.stack([gram[:, 1, 1], -gram[:, 0, 1]], 1), np.stack([-gram[:, 1, 0], gram[:, 0, 0]], 1)],
                            axis=1) / np.where(det > 0, det, 1.0)[:, None, None]
         self.prim_map = np.einsum("pij,pjk,plk->pil", uv_edges, inverse, edges)  # (P, 2, 3)
-        self.prim_offset = uv[:, 0] - np.einsum("pij,pj->pi", self.prim_map, corner[:, 0])
+        self.prim_offset = uv[:, 0] - np.einsum("pij,pj->pi", self.prim_map, corner[:, 0], optimize=True)
         self._set_pages(pages, covered)
 
     def with_pages(self, pages, covered) -> "LightmapLookup":
@@ -148,22 +148,25 @@ class LightmapLookup:
 
     def taps(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
         """Where hits read the pages, for ``read_taps``: (hits (H,), rows (R,) of the hits on a
-        baked side, texels (R, 4) int32, bilinear weights (R, 4)).  They hold for every lookup
-        built on the same pages, whatever their values."""
-        page = self.prim_page[prim]
-        side = np.einsum("ij,ij->i", self.tracer.face_normals[prim], ny) * self.prim_side[prim]
+        baked side, texels (R, 4) int32, bilinear weights (R, 4) float32, 0 on uncovered texels).  They
+        hold for every lookup built on the same pages, whatever their values."""
+        page = np.take(self.prim_page, prim)
+        face = np.take(self.tracer.face_normals, prim, axis=0)
+        side = (face[:, 0] * ny[:, 0] + face[:, 1] * ny[:, 1] + face[:, 2] * ny[:, 2]) * np.take(self.prim_side, prim)
         rows = np.flatnonzero((page >= 0) & (side > 0))
         tri, page = prim[rows], page[rows]
-        at = np.einsum("pij,pj->pi", self.prim_map[tri], y[rows]) + self.prim_offset[tri] - 0.5
+        at = (np.einsum("pij,pj->pi", np.take(self.prim_map, tri, axis=0), y[rows], optimize=True)
+              + np.take(self.prim_offset, tri, axis=0) - 0.5)
         height, width = self.shape[page, 0], self.shape[page, 1]
         x0 = np.floor(at).astype(np.int64)
         t = at - x0
         index = np.empty((len(rows), 4), np.int32)
-        weight = np.empty((len(rows), 4))
+        weight = np.empty((len(rows), 4), np.float32)
         for c, (dx, dy) in enumerate(((0, 0), (1, 0), (0, 1), (1, 1))):
             index[:, c] = (self.start[page] + np.clip(x0[:, 1] + dy, 0, height - 1) * width
                            + np.clip(x0[:, 0] + dx, 0, width - 1))
             weight[:, c] = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1])
+        weight[np.isnan(np.take(self.level[:, 0], index))] = 0.0
         return len(y), rows, index, weight
 
     def read_taps(self, taps, tested=None):
@@ -172,26 +175,21 @@ class LightmapLookup:
         out = [(np.zeros((count, 3)), np.zeros(count, bool)) for _ in range(self.fields)]
         if len(rows) == 0:
             return out
-        total = np.zeros((len(rows), 3 * self.fields))
-        wsum = np.zeros((len(rows), self.fields))
-        low = np.full((len(rows), self.fields), np.inf)
-        high = np.zeros((len(rows), self.fields))
-        for c in range(4):
-            level = self.level[index[:, c]]
-            wt = np.where(np.isnan(level), 0.0, weight[:, c, None])
-            total += np.repeat(wt, 3, axis=1) * self.texels[index[:, c]]
-            wsum += wt
-            low = np.fmin(low, level)
-            high = np.fmax(high, level)
-        # Texels that differ hold an edge (a shadow, the ceiling a flush lamp lights from
-        # behind: 40x its visible neighbours in the Cornell box), which their footprint
-        # averages: there the hit traces its own rays.
-        good = (wsum > 0) & (low >= LOOKUP_CONTRAST * high)
-        if tested is not None:
-            good |= (wsum > 0) & ~np.asarray(tested, bool)[None, :]
+        wsum = weight.sum(axis=1)
+        total = np.einsum("rc,rck->rk", weight, np.take(self.texels, index, axis=0), optimize=True)
+        good = np.repeat((wsum > 0)[:, None], self.fields, axis=1)
+        tested = np.ones(self.fields, bool) if tested is None else np.asarray(tested, bool)
+        if tested.any():
+            # Texels that differ hold an edge (a shadow, the ceiling a flush lamp lights from
+            # behind: 40x its visible neighbours in the Cornell box), which their footprint
+            # averages: there the hit traces its own rays.
+            level = np.take(self.level, index, axis=0)  # (R, 4, F), NaN on uncovered texels
+            low = np.fmin.reduce(np.where(np.isnan(level), np.inf, level), axis=1)
+            high = np.fmax.reduce(np.where(np.isnan(level), 0.0, level), axis=1)
+            good &= ~tested[None, :] | (low >= LOOKUP_CONTRAST * high)
         for f, (e, ok) in enumerate(out):
             g = good[:, f]
-            e[rows[g]] = np.pi * total[g, 3 * f:3 * f + 3] / wsum[g, f, None]
+            e[rows[g]] = np.pi * total[g, 3 * f:3 * f + 3] / wsum[g, None]
             ok[rows[g]] = True
         return out
 
@@ -258,7 +256,8 @@ def lightmap_lookup(tracer, casters, targets, usable, pages_texels, values, like
             prim_page[prims] = index
             prim_uv[prims] = uv_px[ok]
             shading = m.corner_normals[ok].sum(axis=1)
-            prim_side[prims] = np.where(np.einsum("ij,ij->i", shading, tracer.face_normals[prims]) < 0, -1.0, 1.0)
+            facing = np.einsum("ij,ij->i", shading, tracer.face_normals[prims], optimize=True)
+            prim_side[prims] = np.where(facing < 0, -1.0, 1.0)
     return LightmapLookup(tracer, prim_page, prim_uv, prim_side, pages, covered)
 
 
@@ -340,13 +339,13 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         cover = texels.rasterize(uv_page, width, height)
         b = cover.bary.astype(np.float64)
         tri = cover.triangle
-        points = np.einsum("nk,nkc->nc", b, world[tri])
-        normals = np.einsum("nk,nkc->nc", b, corner_normals[tri])
+        points = np.einsum("nk,nkc->nc", b, world[tri], optimize=True)
+        normals = np.einsum("nk,nkc->nc", b, corner_normals[tri], optimize=True)
         face = np.cross(world[tri, 1] - world[tri, 0], world[tri, 2] - world[tri, 0])
         face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), 1e-300)
         length = np.linalg.norm(normals, axis=1, keepdims=True)
         normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-300), face)
-        geo = face * np.where(np.einsum("ij,ij->i", face, normals) < 0, -1.0, 1.0)[:, None]
+        geo = face * np.where(np.einsum("ij,ij->i", face, normals, optimize=True) < 0, -1.0, 1.0)[:, None]
         size = texels.texel_world_size(uv_page, world)[tri]
         points, valid, moved, clear = texels.fix_leaks(tracer, points, normals, geo, size, rng)
         # Direct light averages over a texel's footprint (as Cycles' bake does) where no

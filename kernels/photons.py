@@ -54,8 +54,8 @@ def cosine_fans(normals: np.ndarray, u: np.ndarray) -> np.ndarray:
     phi = 2 * np.pi * u[..., 1]
     z = np.sqrt(np.clip(1.0 - u[..., 0], 0.0, None))
     t, b = orthonormal_basis(normals)
-    return (t[:, None, :] * (r * np.cos(phi))[..., None] + b[:, None, :] * (r * np.sin(phi))[..., None]
-            + normals[:, None, :] * z[..., None])
+    local = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=-1)  # (N, R, 3) in the frame (t, b, n)
+    return np.matmul(local, np.stack([t, b, np.asarray(normals, np.float64)], axis=1))
 
 
 def _directions_about(axis: np.ndarray, cos_t: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -312,7 +312,7 @@ def trace_photons(tracer, origins, directions, flux, albedo_per_triangle, bounce
             keep_from = keep_from[hit]
             p = o + d * t[:, None]
             n = tracer.face_normals[prim].astype(np.float64)
-            n *= np.where(np.einsum("ij,ij->i", n, d) > 0, -1.0, 1.0)[:, None]
+            n *= np.where(np.einsum("ij,ij->i", n, d, optimize=True) > 0, -1.0, 1.0)[:, None]
             arriving[b] += f.sum(axis=0)
             store = b >= keep_from
             if np.any(store):

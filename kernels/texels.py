@@ -246,8 +246,9 @@ def texel_footprint(uv_px: np.ndarray, positions_world: np.ndarray, cover: Cover
     grad_y = np.stack([c[:, 0] - b[:, 0], a[:, 0] - c[:, 0], b[:, 0] - a[:, 0]], axis=1) * inv[:, None]
     centre = np.stack([cover.texel % cover.width + 0.5, cover.texel // cover.width + 0.5], axis=1)
     bary = (np.array([1.0, 0.0, 0.0]) + grad_x * (centre[:, :1] - a[:, :1]) + grad_y * (centre[:, 1:] - a[:, 1:]))
-    step = np.stack([np.einsum("nk,nkc->nc", grad_x, w), np.einsum("nk,nkc->nc", grad_y, w)], axis=1)
-    shift = np.einsum("nk,nkc->nc", bary - cover.bary.astype(np.float64), w)
+    step = np.stack([np.einsum("nk,nkc->nc", grad_x, w, optimize=True),
+                     np.einsum("nk,nkc->nc", grad_y, w, optimize=True)], axis=1)
+    shift = np.einsum("nk,nkc->nc", bary - cover.bary.astype(np.float64), w, optimize=True)
     width = FOOTPRINT_WIDTH
     return Footprint((width * step).astype(np.float32), shift.astype(np.float32), bary.astype(np.float32),
                      (width * np.stack([grad_x, grad_y], axis=1)).astype(np.float32))
@@ -295,8 +296,8 @@ def fix_leaks(tracer, points, normals, face_normals, footprint, rng, directions:
         ng = tracer.face_normals[np.maximum(prim, 0)]
         # A back face across the texel (a wall standing on it) buries it; a sheet
         # nearly parallel to it (a lamp under a ceiling) only hovers over it.
-        crossing = np.abs(np.einsum("ij,ij->i", ng, normals)) < 0.9
-        back = hit & crossing & (np.einsum("ij,ij->i", ng, d) > 0)
+        crossing = np.abs(np.einsum("ij,ij->i", ng, normals, optimize=True)) < 0.9
+        back = hit & crossing & (np.einsum("ij,ij->i", ng, d, optimize=True) > 0)
         back_hits += back
         crossed |= hit & crossing
         closer = back & (t < best_t)
