@@ -25,9 +25,10 @@ R2 = (0.7548776662466927, 0.5698402909980532)  # Roberts' R2 low-discrepancy seq
 FOOTPRINT_SEQUENCE = (0.6287067210378087, 0.5385972572236101)
 TEXELS_PER_CHUNK = 1 << 14
 RAYS_PER_BATCH = 1 << 18
-# Adaptive shadow rays for a light with ADAPTIVE_FROM samples or more per texel: the first
-# 1 / ADAPTIVE_SHARE of them everywhere, the rest where their mean's relative standard error
-# exceeds ADAPTIVE_ERROR (a texel wholly lit by a small light, or wholly shadowed, is done).
+# Adaptive shadow rays for a light or the emitters with ADAPTIVE_FROM samples or more per
+# texel: the first 1 / ADAPTIVE_SHARE of them everywhere, the rest where their mean's relative
+# standard error exceeds ADAPTIVE_ERROR (a texel wholly lit by a small light, or wholly
+# shadowed, is done).
 ADAPTIVE_FROM = 32
 ADAPTIVE_SHARE = 4
 ADAPTIVE_ERROR = 0.01
@@ -266,29 +267,34 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             # (S, count, 2): the R2 sequence, Cranley-Patterson rotated per texel.
             steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
             u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
-            if light is not emitters and samples >= ADAPTIVE_FROM:
+            local = np.arange(m)[index]
+            pick = (np.mod(local_rng.random(m, np.float32)[None]
+                           + ((np.arange(samples, dtype=np.float32) + 0.5) / samples)[:, None], 1.0)
+                    if light is emitters else None)
+
+            def batch(at, rows, first, stop, spread_=False, light_=light, u_=u, pick_=pick, local_=local):
+                """Samples first..stop - 1 of this light at its texels ``rows`` (None: all) from ``at``."""
+                rows = slice(None) if rows is None else rows
+                if light_ is emitters:
+                    return _emitter_batch(tracer, at, nrm32[local_[rows]], emitters, u_[first:stop, rows],
+                                          pick_[first:stop, rows], spread=spread_)
+                return _light_batch(tracer, at, nrm32[local_[rows]], light_, u_[first:stop, rows], spread=spread_)
+
+            if samples >= ADAPTIVE_FROM:
                 # A first share of the samples; the rest only where its mean is not yet
                 # within ADAPTIVE_ERROR (penumbrae, large lights near the texel), the same
                 # sequence as all samples at once would take.
                 first = samples // ADAPTIVE_SHARE
                 turn = local_rng.random((count, 2), np.float32)
-                local = np.arange(m)[index]
-                value, error = _light_batch(tracer, positions(local, count, first, turn), nrm32[local], light,
-                                            u[:first], spread=True)
+                value, error = batch(positions(local, count, first, turn), None, 0, first, spread_=True)
                 more = np.flatnonzero(error > ADAPTIVE_ERROR)
                 if len(more):
                     at = positions(local[more], len(more), samples, turn[more], first)
-                    rest = _light_batch(tracer, at, nrm32[local[more]], light, u[first:, more])
+                    rest = batch(at, more, first, samples)
                     value[more] = (first * value[more] + (samples - first) * rest) / samples
                 total[local] += value
                 continue
-            at = positions(index, count, samples)
-            if light is emitters:
-                pick = np.mod(local_rng.random(m, np.float32)[None]
-                              + ((np.arange(samples, dtype=np.float32) + 0.5) / samples)[:, None], 1.0)
-                total += _emitter_batch(tracer, at, nrm32, emitters, u, pick)
-            else:
-                total[index] += _light_batch(tracer, at, nrm32[index], light, u)
+            total[local] += batch(positions(index, count, samples), None, 0, samples)
         result[sl] = (total * INV_PI).astype(np.float32)
         with lock:
             done[0] += m * sum(s for _, s in jobs)
@@ -419,8 +425,9 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
     return result(geometry * light_area(light), area_light_radiance(light)[None])
 
 
-def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.ndarray:
-    """Mean irradiance (m, 3) from S samples of the emissive triangles, u (S, m, 2).
+def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: bool = False):
+    """Mean irradiance (m, 3) from S samples of the emissive triangles, u (S, m, 2); with
+    ``spread`` also the relative standard error of that mean, (m,), as ``_light_batch``.
 
     origin: (m, 3), or (S, m, 3) one per sample.
 
@@ -442,13 +449,23 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.nda
     stop = dist - 2 * tracer.offset(x.reshape(-1, 3)).reshape(dist.shape)
     lit = _visible(tracer, origin, d, np.maximum(stop, 0), active)
     g = np.where(lit, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, 1e-300)
+
+    def result(per_sample):  # (S, m, 3): the mean, and with ``spread`` its relative standard error
+        total = per_sample.mean(axis=0)
+        if not spread:
+            return total
+        level = per_sample.sum(axis=2)
+        mean = level.mean(axis=0)
+        error = level.std(axis=0) / np.sqrt(len(level))
+        return total, np.where(mean > 0, error / np.maximum(mean, 1e-300), 0.0)
+
     if not emitters.traced:
-        return (g[..., None] * radiance).mean(axis=0)
+        return result(g[..., None] * radiance)
     # Balance weight of the area strategy: p_light / (p_light + p_cosine), both per solid angle.
     p_light = pdf * dist2 / np.maximum(cos_l, 1e-12)
     p_cos = np.clip(cos_r, 0, None) / np.pi
     g = g * p_light / np.maximum(p_light + p_cos, 1e-300)
-    total = (g[..., None] * radiance).mean(axis=0)
+    per_sample = g[..., None] * radiance
 
     from .texels import orthonormal_basis
 
@@ -471,5 +488,5 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick) -> np.nda
         p_light = emitters.area_pdf(k) * t2 / np.maximum(cos_e, 1e-12)
         p_cos = z.astype(np.float64) / np.pi  # cos / pi for the sampled direction
         mis = np.where(hit, np.pi * p_cos / np.maximum(p_light + p_cos, 1e-300), 0.0)
-        total = total + (mis[..., None] * emitters.radiance[k]).mean(axis=0)
-    return total
+        per_sample = per_sample + mis[..., None] * emitters.radiance[k]
+    return result(per_sample)

@@ -63,7 +63,7 @@ def test_command_line_quality_options_override_and_bad_ones_fail_in_one_line(zen
 
 
 def test_the_preset_menu_says_what_each_preset_does(zenith):
-    """The preset tooltips name the shadow rays and photons the presets really use."""
+    """The preset tooltips name the shadow rays, emissive rays and photons the presets really use."""
     import re
 
     from bl_ext.user_default.zenith.addon.properties import PRESETS
@@ -71,9 +71,11 @@ def test_the_preset_menu_says_what_each_preset_does(zenith):
     from bl_ext.user_default.zenith.kernels.scene import BakeSettings
 
     for name, _, text in PRESETS:
-        rays = int(re.search(r"(\d+) shadow rays", text).group(1))
+        rays = int(re.search(r"(\d+) shadow (?:and \d+ emissive )?rays", text).group(1))
         photons = re.search(r"(\d+)([kM]) photons", text)
         count = int(photons.group(1)) * (1000 if photons.group(2) == "k" else 1_000_000)
-        assert rays == BakeSettings.preset(name).shadow_samples == BakeSettings.preset(name).emissive_samples
+        emissive = int(re.search(r"(\d+) emissive rays", text).group(1))
+        assert rays == BakeSettings.preset(name).shadow_samples
+        assert emissive == BakeSettings.preset(name).emissive_samples
         assert count == indirect.PRESETS[name]["photons"]
         assert ("shadow map" in text) == (BakeSettings.preset(name).sun_shadows == "auto")
