@@ -34,6 +34,19 @@ ADAPTIVE_SHARE = 4
 ADAPTIVE_ERROR = 0.01
 
 
+def radical_inverse(count: int) -> np.ndarray:
+    """The first ``count`` points of the base-2 van der Corput sequence, (count,) float64 in
+    [0, 1): every prefix of 2^k points has one point in each interval of width 2^-k."""
+    index = np.arange(count, dtype=np.uint64)
+    result = np.zeros(count)
+    scale = 0.5
+    while np.any(index):
+        result += scale * (index & np.uint64(1))
+        index >>= np.uint64(1)
+        scale *= 0.5
+    return result
+
+
 def sample_cone(axis: np.ndarray, cos_max, u: np.ndarray, basis=None) -> np.ndarray:
     """Uniform directions in cones around unit ``axis`` (..., 3) of half-angle acos(cos_max).
 
@@ -268,9 +281,10 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
             u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
             local = np.arange(m)[index]
-            pick = (np.mod(local_rng.random(m, np.float32)[None]
-                           + ((np.arange(samples, dtype=np.float32) + 0.5) / samples)[:, None], 1.0)
-                    if light is emitters else None)
+            # Which emissive triangle each sample takes: a van der Corput sequence, rotated per
+            # texel, so the adaptive rays' first share picks the triangles in proportion too.
+            pick = (np.mod(local_rng.random(m, np.float32)[None] + radical_inverse(samples)[:, None], 1.0)
+                    .astype(np.float32) if light is emitters else None)
 
             def batch(at, rows, first, stop, spread_=False, light_=light, u_=u, pick_=pick, local_=local):
                 """Samples first..stop - 1 of this light at its texels ``rows`` (None: all) from ``at``."""

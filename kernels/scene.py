@@ -138,9 +138,10 @@ class BakeSettings:
         # best-98% error: Cornell box draft 0.052 -> 0.035 with 32 rays for +0.1 s, preview
         # 0.025 -> 0.020 with 64 for +0.1 s; the demo level preview 0.032 -> 0.028), and
         # adaptive shadow rays (direct.py) make the extra rays cheap where nothing varies.
-        # Emissive rays are adaptive too, so each preset takes twice the shadow rays' count:
-        # Cornell box (one emissive lamp) draft 0.038 -> 0.030, preview 0.024 -> 0.018 for the
-        # same time, production 0.014 -> 0.013 for +0.4 s.
+        # Emissive rays are adaptive too, and each preset takes twice the shadow rays' count:
+        # Cornell box (one emissive lamp; 32 / 64 / 128 emissive rays -> these) draft 0.3 s
+        # 0.040 -> 0.4 s 0.031, preview 0.5 s 0.026 -> 0.8 s 0.018, production 1.3 s 0.015 ->
+        # 1.7 s 0.012, Cycles' time at equal error over Zenith's 4.6 / 5.8 / 6.6x -> 5.7 / 7.1 / 7.4x.
         table = {
             "draft": dict(shadow_samples=32, emissive_samples=64, sun_shadows="auto", sky_rays=32),
             "preview": dict(shadow_samples=64, emissive_samples=128, sky_rays=64),

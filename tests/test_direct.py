@@ -224,6 +224,32 @@ def test_ceiling_texel_half_over_a_flush_lamp_reads_half_its_radiance():
     assert np.allclose(value[inner & (column == 3)], 0.5, atol=0.04)
 
 
+def corner_rectangle_irradiance(radiance, a, b, height):
+    """E of a parallel a x b rectangle with one corner right above the point (Howell's C-11)."""
+    x, y = a / height, b / height
+    sx, sy = np.sqrt(1 + x * x), np.sqrt(1 + y * y)
+    return radiance * ((x / sx) * np.arctan(y / sx) + (y / sy) * np.arctan(x / sy)) / 2
+
+
+def test_emissive_quad_seen_from_its_corner_matches_the_form_factor_texel_by_texel():
+    """200 texels under a corner of an emissive square of two triangles, 2 m above, 1,024 rays
+    each: E / pi by the corner-rectangle form factor.  Its two triangles light the point
+    unequally, and the adaptive rays' first quarter already settles a texel here, so that
+    quarter must pick the triangles in proportion: a first quarter that took only one of them
+    read it twice, 14% off at single texels.  Measured: mean within 0.01%, every texel within
+    0.15%; asserted 0.5% and 2%."""
+    side, height, radiance = 1.0, 2.0, 3.0
+    corners = np.array([[0, 0, height], [side, 0, height], [side, side, height], [0, side, height]])
+    emitters = direct.EmitterSet(np.array([corners[[0, 1, 2]], corners[[0, 2, 3]]]), np.full((2, 3), radiance),
+                                 np.arange(2))
+    points = np.repeat([[side, 0, 0]], 200, axis=0)
+    values = bake_points([], points, [UP] * len(points), samples=1024, emitters=emitters)[:, 0]
+    expected = corner_rectangle_irradiance(radiance, side, side, height) / np.pi
+    assert corner_rectangle_irradiance(1.0, 0.5, 0.5, 0.7) * 4 == pytest.approx(square_irradiance(1.0, 0.5, 0.7))
+    assert values.mean() == pytest.approx(expected, rel=0.005)
+    assert np.abs(values / expected - 1).max() < 0.02
+
+
 def test_adaptive_shadow_rays_stop_where_lit_or_shadowed_and_keep_the_penumbra_mean():
     """A sphere light's penumbra across a row of texels, 128 rays each: the first quarter of
     the rays settles the texels wholly lit (their mean within ADAPTIVE_ERROR) or shadowed;
