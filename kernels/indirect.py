@@ -51,11 +51,15 @@ from .cut import IlluminationCut, PhotonEstimate
 from .scene import BOUNCE_SOURCES, BakeError, BakeSettings
 
 PRESETS = {
-    # bench/indirect_kernels.py, 4 bounces, 2 cores: seconds and RMS error against the closed
-    # forms for 41k texels in a sphere (point light) / 58k texels in an emissive room:
-    # draft 0.85 s 0.65% / 0.95 s 1.1%; preview 2.2 s 0.39% / 3.2 s 1.0%; production 7.2 s 0.29% /
-    # 7.5 s 0.76%.  The 2009 talk's size (253k triangles, 12 lights, 700k photons, 500k texels)
-    # bakes at preview in 27.5 s and 1.35 GB peak (--scale).
+    # bench/indirect_kernels.py (kernels only, so photons: no lightmap to read), 4 bounces, 2
+    # cores: seconds and RMS error against the closed forms for 41k texels in a sphere (point
+    # light) / 58k texels in an emissive room: draft 0.78 s 0.65% / 1.2 s 1.1%; preview 2.2 s
+    # 0.38% / 2.5 s 1.0%; production 6.6 s 0.29% / 6.3 s 0.76%.  The 2009 talk's size (253k
+    # triangles, 12 lights, 700k photons, 500k texels) bakes at preview in 30.5 s and 1.35 GB
+    # peak (--scale).  Photon counts and cut thresholds apply where the bounces come from
+    # photons (bounce_source "photons", or a reflector without a lightmap); gather hits trace
+    # one shadow ray per light where they cannot read the lightmap (two at production took
+    # +0.4-1.4 s on the tradeoff bench's scenes for the same error).
     "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, texels_per_cluster=48,
                   max_clusters=1000, gather_rays=64, accuracy=0.4, refine_levels=1, direct_at_hits="exact",
                   shadow_samples=1),
@@ -64,7 +68,7 @@ PRESETS = {
                     shadow_samples=1),
     "production": dict(photons=500_000, photons_per_estimate=150, cut_threshold=0.1, texels_per_cluster=6,
                        max_clusters=8000, gather_rays=256, accuracy=0.25, refine_levels=2, direct_at_hits="exact",
-                       shadow_samples=2),
+                       shadow_samples=1),
 }
 # Clusters scale with the texels (the surface baked): a fixed count had gathered at every
 # second texel of the Cornell box (7.7k texels, 4000 clusters) and left the demo level (46k
