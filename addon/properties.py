@@ -14,12 +14,13 @@ from ..kernels import skylight as sky_model
 # converged Cycles bake, the demo level with diffuse materials; README "Indirect light"): shown
 # in the preset menu's tooltips.
 PRESETS = (
-    ("draft", "Draft", "32 shadow and 64 emissive rays, a sun shadow map where it costs less than rays, 100k photons. "
-     "Measured: demo level 2.4 s at 4.8% error, Cornell box 1.2 s at 3.5%"),
-    ("preview", "Preview", "64 shadow and 128 emissive rays, 300k photons. Measured: demo level 6.2 s at 2.8% error, "
-     "Cornell box 2.4 s at 2.0%"),
-    ("production", "Production", "128 shadow and 256 emissive rays, 500k photons. Measured: demo level 13 s at 2.1% error, "
-     "Cornell box 5.8 s at 1.4%"),
+    ("draft", "Draft", "32 shadow and 64 emissive rays, a sun shadow map where it costs less than rays, "
+     "64 gather rays, 100k photons where the bounces need them. Measured: demo level 2.0 s at 4.5% error, "
+     "Cornell box 0.43 s at 3.1%"),
+    ("preview", "Preview", "64 shadow and 128 emissive rays, 128 gather rays, 300k photons where the bounces "
+     "need them. Measured: demo level 4.6 s at 2.4% error, Cornell box 0.70 s at 1.8%"),
+    ("production", "Production", "128 shadow and 256 emissive rays, 256 gather rays, 500k photons where the "
+     "bounces need them. Measured: demo level 8.8 s at 1.7% error, Cornell box 1.6 s at 1.2%"),
 )
 
 
