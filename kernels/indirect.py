@@ -152,7 +152,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
              "photon rays": 0, "lights skipped": [], "cut nodes": 0, "cut unresolved": 0,
              "exact estimates": 0, "cut lookups": 0, "exact lookups": 0, "clusters": [], "gather rays": [],
              "visibility rays": 0,
-             "direct rays at hits": 0, "direct lookups at hits": 0, "cut lookups at texels": 0}
+             "direct rays at hits": 0, "direct lookups at hits": 0, "cut lookups at texels": 0,
+             "bounce source": "none", "lightmap passes": 0, "lightmap pass lookups": 0}
     result = np.zeros((n, 3), np.float32)
     active = [l for l in lights if np.max(l.power) > 0]
     has_emitters = emitters is not None and len(emitters) > 0 and emitters.power > 0
@@ -169,16 +170,17 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     cut = None
     # Where every surface that reflects is baked, the hits of bounce k read bounces 1..k-1
     # from the lightmap of an earlier gather pass: no photons at all.
-    feedback = (s["bounce_source"] == "auto" and lightmap_lookup is not None and exact_direct and bounces >= 2
-                and (emitters_exact or not has_emitters) and not has_sky)
+    bounces_from_map = (s["bounce_source"] == "auto" and lightmap_lookup is not None and exact_direct
+                        and bounces >= 2 and (emitters_exact or not has_emitters) and not has_sky)
     earlier = {"map": None}  # the texels' bounces so far, for the passes' hits to read
-    if feedback:
+    if bounces_from_map:
         earlier["map"] = lightmap_lookup(np.zeros((n, 3), np.float32), direct=False)
-        feedback = bool(np.all(earlier["map"].prim_page[albedo.max(axis=1) > 0] >= 0))
-    stats["bounce source"] = "lightmap passes" if feedback else "photons"
-    lights_emit = bool(active) and bounces - 1 >= first and not feedback
-    emitters_emit = has_emitters and bounces - 1 >= emitter_first and not feedback
+        bounces_from_map = bool(np.all(earlier["map"].prim_page[albedo.max(axis=1) > 0] >= 0))
+    lights_emit = bool(active) and bounces - 1 >= first and not bounces_from_map
+    emitters_emit = has_emitters and bounces - 1 >= emitter_first and not bounces_from_map
     sky_emit = has_sky and bounces >= 2
+    stats["bounce source"] = ("lightmap passes" if bounces_from_map
+                              else "photons" if lights_emit or emitters_emit or sky_emit else "none")
     if lights_emit or emitters_emit or sky_emit:
         clock = time.perf_counter()
         lo = tracer.vertices.min(axis=0).astype(np.float64)
@@ -240,12 +242,11 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             seconds["illumination cut"] += time.perf_counter() - clock
         lightmap = lightmap_lookup(at_texels)
     inside = {"seconds": 0.0}
-    stats["feedback passes"] = 0
-    stats["feedback lookups"] = 0
+
     def on_pass(value):
         """The texels' bounces so far become what the next pass's hits read."""
         earlier["map"] = lightmap_lookup(value.astype(np.float32), direct=False)
-        stats["feedback passes"] += 1
+        stats["lightmap passes"] += 1
 
     def earlier_at(y, ny, prim):
         """A reader of the radiance that gather hits reflect of the bounces an earlier pass put
@@ -255,7 +256,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
 
         def read():
             value, ok = earlier["map"].read_taps(taps, tested=(False,))[0]
-            stats["feedback lookups"] += int(ok.sum())
+            stats["lightmap pass lookups"] += int(ok.sum())
             return np.where(ok[:, None], reflect * value, 0.0)
 
         return read
@@ -308,7 +309,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         tracer, points, nrm, geo, radiance_at, rng, clusters=clusters, rays=int(s["gather_rays"]),
         accuracy=float(s["accuracy"]), levels=int(s["refine_levels"]), tolerance=float(s["refine_tolerance"]),
         budget=float(s["cluster_budget"]), progress=cache_progress, cancelled=cancelled,
-        passes=bounces - 1 if feedback else 0, earlier_at=earlier_at if feedback else None, on_pass=on_pass)
+        passes=bounces - 1 if bounces_from_map else 0, earlier_at=earlier_at if bounces_from_map else None,
+        on_pass=on_pass)
     if value is None:
         return None
     spent = time.perf_counter() - clock - inside["seconds"]

@@ -59,7 +59,7 @@ def test_sphere_bounces_from_lightmap_passes_are_rho_to_the_k_of_the_direct_flux
     expected = (RHO + RHO ** 2 + RHO ** 3) * direct[mask].mean()
     stats = report["indirect"]
     assert stats["bounce source"] == "lightmap passes" and stats["photons emitted"] == 0
-    assert stats["feedback passes"] == 2 and stats["feedback lookups"] > 0
+    assert stats["lightmap passes"] == 2 and stats["lightmap pass lookups"] > 0
     assert photon_report["indirect"]["bounce source"] == "photons"
     assert photon_report["indirect"]["photons emitted"] > 0
     for image in (passes, photons):
@@ -81,4 +81,5 @@ def test_a_reflector_without_a_lightmap_sends_the_bounces_back_to_photons(zenith
     _, report = bake(tmp_path, "mixed", 3)
     assert report["indirect"]["bounce source"] == "photons" and report["indirect"]["photons emitted"] > 0
     _, report = bake(tmp_path, "one", 1)
-    assert report["indirect"]["photons emitted"] == 0 and report["indirect"]["feedback passes"] == 0
+    stats = report["indirect"]
+    assert stats["bounce source"] == "none" and stats["photons emitted"] == 0 and stats["lightmap passes"] == 0
