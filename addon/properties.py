@@ -17,7 +17,7 @@ PRESETS = (
     ("draft", "Draft", "32 shadow and 64 emissive rays, a sun shadow map where it costs less than rays, "
      "64 gather rays, 100k photons where the bounces need them. Measured: demo level 2.0 s at 4.5% error, "
      "Cornell box 0.43 s at 3.1%"),
-    ("preview", "Preview", "64 shadow and 128 emissive rays, 128 gather rays, 300k photons where the bounces "
+    ("preview", "Preview", "64 shadow and 128 emissive rays, 160 gather rays, 300k photons where the bounces "
      "need them. Measured: demo level 4.6 s at 2.4% error, Cornell box 0.70 s at 1.8%"),
     ("production", "Production", "128 shadow and 256 emissive rays, 256 gather rays, 500k photons where the "
      "bounces need them. Measured: demo level 8.8 s at 1.7% error, Cornell box 1.6 s at 1.2%"),
@@ -258,20 +258,21 @@ class ZenithSceneSettings(Properties):
                                  "preset's (they start as the preset's)", default=False,
                                  update=_custom_quality_changed)
     shadow_samples: IntProperty(name="Shadow Rays", description="Rays per texel for soft and area lights",
-                                default=16, min=1, soft_max=1024)
+                                default=64, min=1, soft_max=1024)
     emissive_samples: IntProperty(name="Emissive Rays", description="Rays per texel towards emissive meshes",
-                                  default=16, min=1, soft_max=1024)
+                                  default=128, min=1, soft_max=1024)
     sky_rays: IntProperty(name="Sky Rays", description="Hemisphere rays per texel for sky light", default=64,
                           min=1, soft_max=4096)
-    photons: IntProperty(name="Photons", description="Photons traced for indirect light", default=300_000,
+    photons: IntProperty(name="Photons", description="Photons traced for indirect light where its bounces "
+                         "come from photons (Bounce Light)", default=300_000,
                          min=1, soft_max=10_000_000)
     cut_threshold: FloatProperty(name="Cut Threshold", description="Relative error the illumination cut "
                                  "accepts per node; 0 is the full photon estimate", default=0.2, min=0.0,
                                  max=10.0)
     texels_per_cluster: IntProperty(name="Texels per Cluster", description="Texels per shading-point "
                                     "cluster of the final gather (fewer: more gathers, finer indirect light)",
-                                    default=16, min=1, soft_max=10_000)
-    gather_rays: IntProperty(name="Gather Rays", description="Cosine-distributed rays per gather", default=128,
+                                    default=20, min=1, soft_max=10_000)
+    gather_rays: IntProperty(name="Gather Rays", description="Cosine-distributed rays per gather", default=160,
                              min=1, soft_max=4096)
     sky: PointerProperty(type=ZenithSkySettings, name="Sky")
 

@@ -63,8 +63,8 @@ PRESETS = {
     "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, texels_per_cluster=48,
                   max_clusters=1000, gather_rays=64, accuracy=0.4, refine_levels=1, direct_at_hits="exact",
                   shadow_samples=1),
-    "preview": dict(photons=300_000, photons_per_estimate=100, cut_threshold=0.2, texels_per_cluster=16,
-                    max_clusters=3000, gather_rays=128, accuracy=0.3, refine_levels=2, direct_at_hits="exact",
+    "preview": dict(photons=300_000, photons_per_estimate=100, cut_threshold=0.2, texels_per_cluster=20,
+                    max_clusters=3000, gather_rays=160, accuracy=0.3, refine_levels=2, direct_at_hits="exact",
                     shadow_samples=1),
     "production": dict(photons=500_000, photons_per_estimate=150, cut_threshold=0.1, texels_per_cluster=6,
                        max_clusters=8000, gather_rays=256, accuracy=0.25, refine_levels=2, direct_at_hits="exact",
@@ -76,7 +76,11 @@ PRESETS = {
 # from 0.073 to 0.052 for +0.1 s, preview 1500 -> 3000 from 0.037 to 0.030 (bench/tradeoff.py
 # scenes, 3 bounces).  max_clusters bounds a large level's gather: the talk's 500k texels
 # at preview, 16 texels per cluster and no bound, gathered at 54k clusters in 174 s and 8.0 GB
-# (bench/indirect_kernels.py --scale).  ``clusters`` (a count) overrides both.
+# (bench/indirect_kernels.py --scale).  ``clusters`` (a count) overrides both.  With the
+# lightmap passes, preview's 16 texels per cluster and 128 rays -> 20 and 160 (the same rays)
+# took the window room from 0.0104-0.0106 at 2.0-2.6 s to 0.0095-0.0101 at 1.7-2.0 s (two
+# seeds); the demo level and level_380k kept their error in the same or less time, the
+# Cornell box read 0.0180-0.0186 instead of 0.0177-0.0182.
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
 CUT_AT_TEXELS = True  # hits read the cut at the texels where texels are fewer than the first gather rays
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256,
