@@ -362,6 +362,13 @@ def _visible(tracer, origin, d, distance, active, casts=True):
     return active & ~blocked
 
 
+def _relative_error(per_sample: np.ndarray) -> np.ndarray:
+    """Relative standard error of the mean over S samples, (m,) from (S, m); 0 where the mean is 0."""
+    mean = per_sample.mean(axis=0)
+    error = per_sample.std(axis=0) / np.sqrt(len(per_sample))
+    return np.where(mean > 0, error / np.maximum(mean, 1e-300), 0.0)
+
+
 def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = False):
     """Mean irradiance over S samples per texel, (m, 3) W/m^2; with ``spread`` also the
     relative standard error of that mean, (m,) (0 where every sample gave 0).
@@ -370,12 +377,8 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
     u: (S, m, 2) float32.
     """
     def result(per_sample, scale):  # per_sample (S, m) float64, scale (3,) or (m, 3)
-        mean = per_sample.mean(axis=0)
-        value = mean[:, None] * scale
-        if not spread:
-            return value
-        error = per_sample.std(axis=0) / np.sqrt(len(per_sample))
-        return value, np.where(mean > 0, error / np.maximum(mean, 1e-300), 0.0)
+        value = per_sample.mean(axis=0)[:, None] * scale
+        return (value, _relative_error(per_sample)) if spread else value
 
     power = np.asarray(light.power, np.float64)
     f32 = np.float32
@@ -466,12 +469,7 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: b
 
     def result(per_sample):  # (S, m, 3): the mean, and with ``spread`` its relative standard error
         total = per_sample.mean(axis=0)
-        if not spread:
-            return total
-        level = per_sample.sum(axis=2)
-        mean = level.mean(axis=0)
-        error = level.std(axis=0) / np.sqrt(len(level))
-        return total, np.where(mean > 0, error / np.maximum(mean, 1e-300), 0.0)
+        return (total, _relative_error(per_sample.sum(axis=2))) if spread else total
 
     if not emitters.traced:
         return result(g[..., None] * radiance)

@@ -147,8 +147,8 @@ class LightmapLookup:
         return self.read_taps(self.taps(y, ny, prim), tested)
 
     def taps(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
-        """Where hits read the pages, for ``read_taps``: (hits (H,), rows (R,) of the hits on a
-        baked side, texels (R, 4) int32, bilinear weights (R, 4) float32, 0 on uncovered texels).  They
+        """Where hits read the pages, for ``read_taps``: (H hits, rows (R,) of the hits on a baked
+        side, texels (R, 4) int32, bilinear weights (R, 4) float32, 0 on uncovered texels).  They
         hold for every lookup built on the same pages, whatever their values."""
         page = np.take(self.prim_page, prim)
         face = np.take(self.tracer.face_normals, prim, axis=0)
@@ -184,8 +184,8 @@ class LightmapLookup:
             # behind: 40x its visible neighbours in the Cornell box), which their footprint
             # averages: there the hit traces its own rays.
             level = np.take(self.level, index, axis=0)  # (R, 4, F), NaN on uncovered texels
-            low = np.fmin.reduce(np.where(np.isnan(level), np.inf, level), axis=1)
-            high = np.fmax.reduce(np.where(np.isnan(level), 0.0, level), axis=1)
+            low = np.fmin.reduce(level, axis=1)  # fmin and fmax skip NaN (all NaN: wsum is 0)
+            high = np.fmax.reduce(level, axis=1)
             good &= ~tested[None, :] | (low >= LOOKUP_CONTRAST * high)
         for f, (e, ok) in enumerate(out):
             g = good[:, f]
