@@ -5,7 +5,9 @@ radiance a white Lambertian surface reflects (REFERENCES.md, measured).
 Soft lights are integrated by Monte Carlo with many shadow rays: uniform
 cone sampling of sphere and sun discs (solid-angle pdf), uniform area
 sampling of area lights and emissive triangles (area pdf, Pharr et al.,
-PBRT 3rd ed., 13.6 and 14.2).
+PBRT 3rd ed., 13.6 and 14.2).  Where a polygonal light's unshadowed irradiance
+has a closed form (Lambert's edge sum, ``projected_solid_angle``; a sphere above
+the horizon), the rays estimate only the fraction of it that is not shadowed.
 """
 
 from __future__ import annotations
@@ -32,6 +34,20 @@ RAYS_PER_BATCH = 1 << 18
 ADAPTIVE_FROM = 32
 ADAPTIVE_SHARE = 4
 ADAPTIVE_ERROR = 0.01
+# Lights with a closed form (emissive triangles, rectangular area lights of full spread, sphere
+# lights wholly above the horizon): the texel's unshadowed irradiance is exact and its rays estimate only the shadowed
+# fraction, sum(f V) / sum(f) over the same samples (Heitz, Hill & McGuire 2018).  Where
+# nothing shadows, that fraction is 1 with no noise.  Not within NEAR_FIELD footprints of a
+# light (the closed form is the texel centre's, the bake the footprint's mean), and only with
+# ANALYTIC_RAYS samples or more per polygon: a texel and polygon's closed form costs 1.3-1.8 us
+# here, about as much as 8 shadow rays.  Cornell box, preview's 128 emissive rays: direct error
+# against Cycles' Direct bake 0.0114 -> 0.0056 (best 98%) in 0.41 -> 0.21 s.
+NEAR_FIELD = 4.0
+ANALYTIC_RAYS = 8
+# Up to RANKED_TRIANGLES emissive triangles each take the R2 points in their own order (the
+# k-th sample on a triangle takes point k), so each is stratified alone, where every other
+# point of R2 is not: Cornell box, preview, direct error 0.0056 -> 0.0043.
+RANKED_TRIANGLES = 16
 
 
 def radical_inverse(count: int) -> np.ndarray:
@@ -45,6 +61,112 @@ def radical_inverse(count: int) -> np.ndarray:
         index >>= np.uint64(1)
         scale *= 0.5
     return result
+
+
+def projected_solid_angle(points: np.ndarray, normals: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Integral of cos over the solid angle of each convex polygon's part above each point's
+    tangent plane, (m, P) steradians: E = L x this for a Lambertian polygon of radiance L.
+
+    points, normals: (m, 3) float64, unit normals; corners: (P, K, 3) in order (either
+    winding).  Lambert's edge sum (Arvo 1994, eq. 3): 1/2 sum over the edges of the angle
+    they subtend times the normal's component along the edge plane's normal, after the
+    polygon is clipped to the tangent plane (Sutherland-Hodgman, one fixed slot per corner
+    and per edge crossing, so all pairs clip at once).
+    """
+    m, (count, k) = len(points), corners.shape[:2]
+    rel = corners[None] - points[:, None, None, :]  # (m, P, K, 3)
+    h = np.einsum("mpkc,mc->mpk", rel, normals, optimize=True)
+    rel_next, h_next = np.roll(rel, -1, axis=2), np.roll(h, -1, axis=2)
+    above = h > 0
+    crossing = above != (h_next > 0)
+    t = h / np.where(crossing, h - h_next, 1.0)
+    cut = rel + (rel_next - rel) * t[..., None]
+    slots = np.stack([rel, cut], axis=3).reshape(m, count, 2 * k, 3)
+    valid = np.stack([above, crossing], axis=3).reshape(m, count, 2 * k)
+    # An empty slot repeats the last valid one before it (cyclically), a zero-length edge.
+    index = np.maximum.accumulate(np.where(valid, np.arange(2 * k), -1), axis=2)
+    index = np.where(index >= 0, index, index[..., -1:])
+    v = np.take_along_axis(slots, np.maximum(index, 0)[..., None], axis=2)
+    v /= np.maximum(np.linalg.norm(v, axis=3, keepdims=True), 1e-300)
+    v_next = np.roll(v, -1, axis=2)
+    cross = np.cross(v, v_next)
+    sin = np.linalg.norm(cross, axis=3)
+    angle = np.arctan2(sin, np.einsum("mpsc,mpsc->mps", v, v_next, optimize=True))
+    along = np.einsum("mpsc,mc->mps", cross, normals, optimize=True)
+    term = np.where(sin > 1e-12, angle / np.maximum(sin, 1e-300), 1.0) * along
+    return np.where(valid.any(axis=2), 0.5 * np.abs(term.sum(axis=2)), 0.0)
+
+
+def _rectangle_corners(light: LightSnapshot) -> np.ndarray:
+    """(1, 4, 3) corners of a rectangular area light, in order."""
+    centre = np.asarray(light.position, np.float64)
+    du = 0.5 * light.size_u * np.asarray(light.axis_u, np.float64)
+    dv = 0.5 * light.size_v * np.asarray(light.axis_v, np.float64)
+    return np.stack([centre - du - dv, centre + du - dv, centre + du + dv, centre - du + dv])[None]
+
+
+def unshadowed(light, points: np.ndarray, normals: np.ndarray, slack, samples: int) -> np.ndarray | None:
+    """Closed-form unshadowed irradiance (m, 3) W/m^2 of an emitter set or a light at points,
+    NaN within NEAR_FIELD footprints of it (slack: (m,) metres or None); None for a light
+    without one, or where ``samples`` per texel are fewer than ANALYTIC_RAYS per polygon."""
+    reach = NEAR_FIELD * (np.zeros(len(points)) if slack is None else slack)
+    if not isinstance(light, EmitterSet) and light.kind == "POINT" and light.radius > 0:
+        if samples < ANALYTIC_RAYS:
+            return None
+        # A sphere wholly above the horizon: pi L sin^2(a) cos(theta), a its angular radius.
+        to_light = np.asarray(light.position, np.float64) - points
+        dist = np.linalg.norm(to_light, axis=1)
+        sin_a = light.radius / np.maximum(dist, light.radius)
+        cos_t = np.einsum("mk,mk->m", to_light, normals, optimize=True) / np.maximum(dist, 1e-300)
+        radiance = np.asarray(light.power, np.float64) / (4 * np.pi**2 * light.radius**2)
+        value = (np.pi * sin_a * sin_a * cos_t)[:, None] * radiance[None]
+        value[(cos_t < sin_a) | (dist - light.radius <= reach)] = np.nan
+        return value
+    if isinstance(light, EmitterSet):
+        if not 0 < len(light) * ANALYTIC_RAYS <= samples:
+            return None
+        corners = light.vertices
+        radiance = light.radiance  # (P, 3), both sides
+        front = None
+    elif (light.kind == "AREA" and light.shape in ("SQUARE", "RECTANGLE") and light.spread >= np.pi - 1e-6
+          and samples >= ANALYTIC_RAYS):
+        corners = _rectangle_corners(light)
+        radiance = area_light_radiance(light)[None]
+        front = (points - np.asarray(light.position, np.float64)) @ np.asarray(light.direction, np.float64) > 0
+    else:
+        return None
+    psa = projected_solid_angle(points, normals, corners)
+    if front is not None:
+        psa *= front[:, None]
+    value = psa @ radiance
+    # A lower bound of each point's distance to each polygon: to its plane, or to its centre
+    # less its radius.
+    centre = corners.mean(axis=1)  # (P, 3)
+    radius = np.linalg.norm(corners - centre[:, None], axis=2).max(axis=1)
+    plane = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    plane /= np.maximum(np.linalg.norm(plane, axis=1, keepdims=True), 1e-300)
+    rel = points[:, None] - centre[None]
+    gap = np.maximum(np.linalg.norm(rel, axis=2) - radius[None], np.abs(np.einsum("mpc,pc->mp", rel, plane)))
+    near = (gap <= reach[:, None]).any(axis=1)
+    value[near] = np.nan
+    return value
+
+
+def _shadowed_fraction(f: np.ndarray, seen: np.ndarray, spread: bool):
+    """sum(f V) / sum(f) over samples, (m, C) from unshadowed contributions f (S, m, C) and
+    visibility ``seen`` (S, m) (1 where no sample had a contribution: nothing to say
+    otherwise); with ``spread`` also its relative standard error (delta method), (m,)."""
+    total = f.sum(axis=0)
+    lit = (f * seen[..., None]).sum(axis=0)
+    fraction = np.where(total > 0, lit / np.maximum(total, 1e-300), 1.0)
+    if not spread:
+        return fraction
+    samples = len(f)
+    scalar_f, ratio = f.sum(axis=2), fraction.mean(axis=1)
+    residual = scalar_f * (seen - ratio[None])
+    mean = scalar_f.mean(axis=0)
+    error = np.sqrt((residual**2).sum(axis=0) / max(samples * (samples - 1), 1)) / np.maximum(mean, 1e-300)
+    return fraction, np.where((mean > 0) & (ratio > 0), error / np.maximum(ratio, 1e-300), 0.0)
 
 
 def sample_cone(axis: np.ndarray, cos_max, u: np.ndarray, basis=None) -> np.ndarray:
@@ -173,13 +295,18 @@ class EmitterSet:
             self._lookup[self.triangle_ids] = np.arange(len(self.triangle_ids))
         return np.where(prim >= 0, self._lookup[np.maximum(prim, 0)], -1)
 
+    def triangle(self, pick: np.ndarray) -> np.ndarray:
+        """The triangle each ``pick`` in [0, 1) takes, by power."""
+        return np.minimum(np.searchsorted(self.cdf, pick, side="right"), len(self.cdf) - 1)
+
     def area_pdf(self, index: np.ndarray) -> np.ndarray:
         """Area-measure pdf of light sampling at emitter triangles ``index``, 1/m^2."""
         return self.probability[index] / np.maximum(self.area[index], 1e-300)
 
     def sample(self, u: np.ndarray, pick: np.ndarray):
-        """Points (..., 3), normals (..., 3), radiance (..., 3) and area pdf (...) for u (..., 2)."""
-        index = np.minimum(np.searchsorted(self.cdf, pick, side="right"), len(self.cdf) - 1)
+        """Points (..., 3), normals (..., 3), radiance (..., 3) and area pdf (...) for u (..., 2),
+        on the triangles ``pick`` (...) in [0, 1) chooses by power (``triangle``)."""
+        index = self.triangle(pick)
         su = np.sqrt(u[..., 0])
         b0 = 1 - su
         b1 = u[..., 1] * su
@@ -281,18 +408,29 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
             u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
             local = np.arange(m)[index]
-            # Which emissive triangle each sample takes: a van der Corput sequence, rotated per
-            # texel, so the adaptive rays' first share picks the triangles in proportion too.
-            pick = (np.mod(local_rng.random(m, np.float32)[None] + radical_inverse(samples)[:, None], 1.0)
-                    .astype(np.float32) if light is emitters else None)
+            pick = None
+            if light is emitters:
+                # Which emissive triangle each sample takes: a van der Corput sequence, rotated
+                # per texel, so the adaptive rays' first share picks the triangles in proportion.
+                pick = (np.mod(local_rng.random(count, np.float32)[None] + radical_inverse(samples)[:, None], 1.0)
+                        .astype(np.float32))
+                if len(emitters) <= RANKED_TRIANGLES:  # the k-th sample on a triangle takes R2's point k
+                    chosen = emitters.triangle(pick)[..., None]
+                    seen = np.cumsum(chosen == np.arange(len(emitters)), axis=0, dtype=np.int32)
+                    rank = np.take_along_axis(seen, chosen, axis=2).astype(np.float32) - np.float32(0.5)
+                    u = np.mod(rotation[None] + rank * np.asarray(R2, np.float32), np.float32(1.0))
+            analytic = unshadowed(light, p[local], nrm[local], None if slack is None else slack[local], samples)
 
-            def batch(at, rows, first, stop, spread_=False, light_=light, u_=u, pick_=pick, local_=local):
+            def batch(at, rows, first, stop, spread_=False, light_=light, u_=u, pick_=pick, local_=local,
+                      analytic_=analytic):
                 """Samples first..stop - 1 of this light at its texels ``rows`` (None: all) from ``at``."""
                 rows = slice(None) if rows is None else rows
+                exact = None if analytic_ is None else analytic_[rows]
                 if light_ is emitters:
                     return _emitter_batch(tracer, at, nrm32[local_[rows]], emitters, u_[first:stop, rows],
-                                          pick_[first:stop, rows], spread=spread_)
-                return _light_batch(tracer, at, nrm32[local_[rows]], light_, u_[first:stop, rows], spread=spread_)
+                                          pick_[first:stop, rows], spread=spread_, analytic=exact)
+                return _light_batch(tracer, at, nrm32[local_[rows]], light_, u_[first:stop, rows], spread=spread_,
+                                    analytic=exact)
 
             if samples >= ADAPTIVE_FROM:
                 # A first share of the samples; the rest only where its mean is not yet
@@ -369,12 +507,13 @@ def _relative_error(per_sample: np.ndarray) -> np.ndarray:
     return np.where(mean > 0, error / np.maximum(mean, 1e-300), 0.0)
 
 
-def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = False):
+def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = False, analytic=None):
     """Mean irradiance over S samples per texel, (m, 3) W/m^2; with ``spread`` also the
     relative standard error of that mean, (m,) (0 where every sample gave 0).
 
     origin: (m, 3) float32, or (S, m, 3) one per sample.  nrm: (m, 3) float32.
-    u: (S, m, 2) float32.
+    u: (S, m, 2) float32.  analytic: ``unshadowed``'s (m, 3) irradiance or None; where it
+    is finite, the samples estimate its shadowed fraction instead.
     """
     def result(per_sample, scale):  # per_sample (S, m) float64, scale (3,) or (m, 3)
         value = per_sample.mean(axis=0)[:, None] * scale
@@ -425,7 +564,8 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
         if light.kind == "SPOT":
             factor = factor * spot_attenuation(light, -d.reshape(-1, 3)).reshape(factor.shape)
         lit = _visible(tracer, origin, d, t_hit * f32(1 - 1e-5), factor > 0, light.casts_shadows)
-        return result(np.broadcast_to(np.where(lit, factor, 0), lit.shape), radiance[None])
+        value = result(np.broadcast_to(np.where(lit, factor, 0), lit.shape), radiance[None])
+        return _with_fraction(value, analytic, np.broadcast_to(factor, lit.shape)[..., None], lit, spread)
 
     # Area light: one-sided, emitting along its direction.
     x = sample_area_light(light, u)
@@ -437,22 +577,40 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
     cos_l = -(d @ np.asarray(light.direction, np.float32))
     active = (cos_r > 0) & (cos_l > 0)
     lit = _visible(tracer, origin, d, dist * f32(1 - 1e-5), active, light.casts_shadows)
-    geometry = np.where(lit, cos_r * cos_l / np.maximum(dist2, f32(1e-30)), 0).astype(np.float64)
-    geometry = geometry * spread_attenuation(light, np.clip(cos_l, 0, 1).astype(np.float64))
-    return result(geometry * light_area(light), area_light_radiance(light)[None])
+    unlit = np.where(active, cos_r * cos_l / np.maximum(dist2, f32(1e-30)), 0).astype(np.float64)
+    unlit = unlit * spread_attenuation(light, np.clip(cos_l, 0, 1).astype(np.float64))
+    value = result(np.where(lit, unlit, 0.0) * light_area(light), area_light_radiance(light)[None])
+    return _with_fraction(value, analytic, unlit[..., None], lit, spread)
 
 
-def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: bool = False):
+def _with_fraction(value, analytic, unlit: np.ndarray, lit: np.ndarray, spread: bool):
+    """``value`` (the mean, or the mean and its error) with the rows where ``analytic`` is
+    finite replaced by analytic x the shadowed fraction of unlit (S, m, C) by lit (S, m)."""
+    if analytic is None:
+        return value
+    rows = np.flatnonzero(np.isfinite(analytic[:, 0]))
+    if not len(rows):
+        return value
+    fraction = _shadowed_fraction(unlit[:, rows], lit[:, rows], spread)
+    if spread:
+        (mean, error), (fraction, fraction_error) = value, fraction
+        mean[rows], error[rows] = analytic[rows] * fraction, fraction_error
+        return mean, error
+    value[rows] = analytic[rows] * fraction
+    return value
+
+
+def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: bool = False, analytic=None):
     """Mean irradiance (m, 3) from S samples of the emissive triangles, u (S, m, 2); with
     ``spread`` also the relative standard error of that mean, (m,), as ``_light_batch``.
 
-    origin: (m, 3), or (S, m, 3) one per sample.
+    origin: (m, 3), or (S, m, 3) one per sample.  analytic: as ``_light_batch``'s.
 
-    Emitters in the tracer are sampled two ways, combined by Veach's balance
-    heuristic (Veach & Guibas 1995): points on the emitters by area, and
-    cosine-weighted hemisphere rays that hit them.  Area sampling alone misses
-    the bright patch of an emitter a texel almost touches (a lamp flush under
-    a ceiling); the hemisphere rays catch it.
+    Where the irradiance has no closed form here, emitters in the tracer are sampled two
+    ways, combined by Veach's power heuristic (Veach & Guibas 1995): points on the emitters
+    by area, and cosine-weighted hemisphere rays that hit them.  Area sampling alone misses
+    the bright patch of an emitter a texel almost touches (a lamp flush under a ceiling);
+    the hemisphere rays catch it.
     """
     x, ln, radiance, pdf, _ = emitters.sample(u, pick)
     to_light = x - (origin if origin.ndim == 3 else origin[None])
@@ -465,20 +623,31 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: b
     # Stop short of the emitter so it does not shadow itself.
     stop = dist - 2 * tracer.offset(x.reshape(-1, 3)).reshape(dist.shape)
     lit = _visible(tracer, origin, d, np.maximum(stop, 0), active)
-    g = np.where(lit, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, 1e-300)
+    unlit = np.where(active, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, 1e-300)
+    per_sample = np.where(lit, unlit, 0.0)[..., None] * radiance
+    plain = (np.arange(len(nrm)) if analytic is None else np.flatnonzero(~np.isfinite(analytic[:, 0])))
+    if emitters.traced and len(plain):
+        # Power heuristic weight of the area strategy, both pdfs per solid angle.
+        p_light = pdf[:, plain] * dist2[:, plain] / np.maximum(cos_l[:, plain], 1e-12)
+        p_cos = np.clip(cos_r[:, plain], 0, None) / np.pi
+        at = origin[:, plain] if origin.ndim == 3 else origin[plain]
+        per_sample[:, plain] = (per_sample[:, plain] * _power_weight(p_light, p_cos)[..., None]
+                                + _hemisphere_hits(tracer, at, nrm[plain], emitters, u[:, plain]))
+    total = per_sample.mean(axis=0)
+    value = (total, _relative_error(per_sample.sum(axis=2))) if spread else total
+    return _with_fraction(value, analytic, unlit[..., None] * radiance, lit, spread)
 
-    def result(per_sample):  # (S, m, 3): the mean, and with ``spread`` its relative standard error
-        total = per_sample.mean(axis=0)
-        return (total, _relative_error(per_sample.sum(axis=2))) if spread else total
 
-    if not emitters.traced:
-        return result(g[..., None] * radiance)
-    # Balance weight of the area strategy: p_light / (p_light + p_cosine), both per solid angle.
-    p_light = pdf * dist2 / np.maximum(cos_l, 1e-12)
-    p_cos = np.clip(cos_r, 0, None) / np.pi
-    g = g * p_light / np.maximum(p_light + p_cos, 1e-300)
-    per_sample = g[..., None] * radiance
+def _power_weight(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Veach's power heuristic (beta 2) of the strategy with pdf p against the one with q."""
+    ratio = np.divide(q, p, out=np.full(np.shape(p), np.inf), where=p > 0)
+    return 1.0 / (1.0 + ratio * ratio)
 
+
+def _hemisphere_hits(tracer, origin, nrm, emitters: EmitterSet, u):
+    """The cosine-weighted hemisphere strategy's MIS-weighted radiance, (S, m, 3) W/m^2 per
+    sample: rays from origin ((m, 3) or (S, m, 3)) on a shifted copy of u (S, m, 2) that hit
+    an emitter bring pi L times their power heuristic weight."""
     from .texels import orthonormal_basis
 
     v = np.mod(u + np.asarray([0.5, 0.5], u.dtype), 1.0)  # a second, shifted sample set
@@ -489,6 +658,7 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: b
     w = (t_axis.astype(np.float32)[None] * (r * np.cos(phi))[..., None]
          + b_axis.astype(np.float32)[None] * (r * np.sin(phi))[..., None] + nrm[None] * z[..., None])
     samples = w.shape[0]
+    out = np.zeros(w.shape[:2] + (3,))
     o = np.broadcast_to(origin, w.shape).reshape(-1, 3)
     t_hit, prim = tracer.intersect(o, w.reshape(-1, 3), None, serial=True)
     index = emitters.of_primitive(prim, len(tracer.triangles)).reshape(samples, -1)
@@ -499,6 +669,5 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: b
         t2 = t_hit.reshape(samples, -1).astype(np.float64) ** 2
         p_light = emitters.area_pdf(k) * t2 / np.maximum(cos_e, 1e-12)
         p_cos = z.astype(np.float64) / np.pi  # cos / pi for the sampled direction
-        mis = np.where(hit, np.pi * p_cos / np.maximum(p_light + p_cos, 1e-300), 0.0)
-        per_sample = per_sample + mis[..., None] * emitters.radiance[k]
-    return result(per_sample)
+        out = np.where(hit, np.pi * _power_weight(p_cos, p_light), 0.0)[..., None] * emitters.radiance[k]
+    return out

@@ -147,7 +147,7 @@ def test_area_light_spread_keeps_power_and_narrows_the_beam():
 def test_texel_almost_touching_an_emitter_sees_its_full_radiance():
     """0.1 mm under a 10 cm square of radiance 1 a texel sees nearly a whole hemisphere of it:
     E / pi = 1 x (form factor ~0.998).  Area sampling alone gives ~0.013 at 256 samples; the
-    balance heuristic with hemisphere rays gets it."""
+    power heuristic with hemisphere rays gets it (the texel is too near for the closed form)."""
     h = 1e-4
     lamp = np.array([[-0.05, -0.05, -h], [0.05, -0.05, -h], [0.05, 0.05, -h], [-0.05, 0.05, -h]])
     ceiling = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0.0]])
@@ -236,14 +236,20 @@ def test_emissive_quad_seen_from_its_corner_matches_the_form_factor_texel_by_tex
     each: E / pi by the corner-rectangle form factor.  Its two triangles light the point
     unequally, and the adaptive rays' first quarter already settles a texel here, so that
     quarter must pick the triangles in proportion: a first quarter that took only one of them
-    read it twice, 14% off at single texels.  Measured: mean within 0.01%, every texel within
-    0.15%; asserted 0.5% and 2%."""
+    read it twice, 14% off at single texels.  The closed form is off here, as for an emissive
+    mesh of more triangles than its rays can afford, so the rays carry the whole estimate.
+    Measured: mean within 0.01%, every texel within 0.18%; asserted 0.5% and 2%."""
     side, height, radiance = 1.0, 2.0, 3.0
     corners = np.array([[0, 0, height], [side, 0, height], [side, side, height], [0, side, height]])
     emitters = direct.EmitterSet(np.array([corners[[0, 1, 2]], corners[[0, 2, 3]]]), np.full((2, 3), radiance),
                                  np.arange(2))
     points = np.repeat([[side, 0, 0]], 200, axis=0)
-    values = bake_points([], points, [UP] * len(points), samples=1024, emitters=emitters)[:, 0]
+    cost = direct.ANALYTIC_RAYS
+    try:
+        direct.ANALYTIC_RAYS = 1 << 30
+        values = bake_points([], points, [UP] * len(points), samples=1024, emitters=emitters)[:, 0]
+    finally:
+        direct.ANALYTIC_RAYS = cost
     expected = corner_rectangle_irradiance(radiance, side, side, height) / np.pi
     assert corner_rectangle_irradiance(1.0, 0.5, 0.5, 0.7) * 4 == pytest.approx(square_irradiance(1.0, 0.5, 0.7))
     assert values.mean() == pytest.approx(expected, rel=0.005)
@@ -255,7 +261,8 @@ def test_adaptive_shadow_rays_stop_where_lit_or_shadowed_and_keep_the_penumbra_m
     the rays settles the texels wholly lit (their mean within ADAPTIVE_ERROR) or shadowed;
     only the penumbra traces the rest.  The result matches every ray traced everywhere within
     their noise, and the fully lit and shadowed ends exactly.  Measured: 43% of the rays, lit
-    texels within 0.18%, the penumbra's mean 0.001% apart; asserted 60%, 1% and 1%."""
+    texels equal (the sphere's closed form, wholly above their horizon: a fraction of 1 lit),
+    the penumbra's mean 0.00002% apart; asserted 60%, 1% and 1%."""
     big = 100.0
     verts = np.array([[-big, -big, 2.0], [0, -big, 2.0], [0, big, 2.0], [-big, big, 2.0]])
     tracer = Tracer(verts, np.array([[0, 1, 2], [0, 2, 3]]))
@@ -281,3 +288,65 @@ def test_adaptive_shadow_rays_stop_where_lit_or_shadowed_and_keep_the_penumbra_m
     np.testing.assert_allclose(adaptive[lit], full[lit], rtol=0.01)
     penumbra = ~shadowed & ~lit
     assert abs(adaptive[penumbra].mean() / full[penumbra].mean() - 1) < 0.01
+
+
+def test_lambert_edge_sum_matches_the_form_factor_and_clips_at_the_horizon():
+    """Projected solid angle of polygons (E = L x it): a parallel square centred above the
+    point by Howell's form factor; a wall straddling the point's horizon as its part above
+    (a polygon the clip must cut); one wholly below is 0; either winding gives the same."""
+    origin, up = np.zeros((1, 3)), UP[None]
+    for half, height in ((0.5, 1.0), (0.1, 3.0), (5.0, 0.05)):
+        square = np.array([[-half, -half, height], [half, -half, height], [half, half, height], [-half, half, height]])
+        value = direct.projected_solid_angle(origin, up, square[None])[0, 0]
+        assert value == pytest.approx(square_irradiance(1.0, half, height), rel=1e-12)
+        assert direct.projected_solid_angle(origin, up, square[None, ::-1])[0, 0] == pytest.approx(value, rel=1e-12)
+    wall = np.array([[1.0, -0.5, -0.5], [1.0, 0.5, -0.5], [1.0, 0.5, 0.7], [1.0, -0.5, 0.7]])
+    upper = np.array([[1.0, -0.5, 0.0], [1.0, 0.5, 0.0], [1.0, 0.5, 0.7], [1.0, -0.5, 0.7]])
+    below = wall - [0, 0, 0.7]
+    values = direct.projected_solid_angle(origin, up, np.stack([wall, upper, below]))[0]
+    assert values[0] == pytest.approx(values[1], rel=1e-12) and values[1] > 0.1 and values[2] == 0
+
+
+def light_and_emitters_above(side, height, radiance):
+    """A square area light and an emissive square of the same radiance, side x side, centred
+    ``height`` above the origin, facing down."""
+    power = radiance * np.pi * side * side
+    light = LightSnapshot("a", "AREA", np.full(3, power), position=np.array([0, 0, height]),
+                          direction=-UP, shape="SQUARE", size_u=side, size_v=side)
+    h = side / 2
+    corners = np.array([[-h, -h, height], [h, -h, height], [h, h, height], [-h, h, height]])
+    emitters = direct.EmitterSet(np.array([corners[[0, 1, 2]], corners[[0, 2, 3]]]), np.full((2, 3), radiance),
+                                 np.arange(2))
+    return light, emitters
+
+
+def test_unshadowed_polygon_lights_take_their_closed_form_with_a_quarter_of_the_rays():
+    """Nothing shadows the texels, so the rays' shadowed fraction is exactly 1: E / pi is the
+    form factor's to float32 precision at 128 rays (Monte Carlo alone: ~0.3% apart), and the
+    adaptive rays stop after their first quarter (32 per texel)."""
+    side, height, radiance = 1.0, 0.7, 2.0
+    light, emitters = light_and_emitters_above(side, height, radiance)
+    points = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 0.0]])  # under the centre, under a corner
+    expected = np.array([square_irradiance(radiance, side / 2, height),
+                         corner_rectangle_irradiance(radiance, side, side, height)]) / np.pi
+    for lights, emitter_set in (([light], None), ([], emitters)):
+        tracer = far_away_triangle()
+        value = bake_points(lights, points, [UP, UP], tracer=tracer, samples=128, emitters=emitter_set)[:, 0]
+        np.testing.assert_allclose(value, expected, rtol=1e-5)
+        assert tracer.ray_count == len(points) * 128 // direct.ADAPTIVE_SHARE
+
+
+def test_light_half_hidden_by_a_ledge_reads_the_closed_form_of_its_visible_half():
+    """A ledge just under the light, its edge above the texel, hides the light's x < 0 half:
+    E = two corner rectangles of the x > 0 half.  The rays estimate the visible fraction of
+    the closed-form whole.  Measured within 0.1% at 1,024 rays (area light and emitters);
+    asserted 1%."""
+    side, height, radiance = 1.0, 0.7, 2.0
+    light, emitters = light_and_emitters_above(side, height, radiance)
+    z = height - 0.01
+    ledge = np.array([[-5, -5, z], [0, -5, z], [0, 5, z], [-5, 5, z]])
+    tracer = Tracer(ledge, np.array([[0, 1, 2], [0, 2, 3]]))
+    expected = 2 * corner_rectangle_irradiance(radiance, side / 2, side / 2, height) / np.pi
+    for lights, emitter_set in (([light], None), ([], emitters)):
+        value = bake_points(lights, [[0, 0, 0]], [UP], tracer=tracer, samples=1024, emitters=emitter_set)[0, 0]
+        assert value == pytest.approx(expected, rel=0.01)
