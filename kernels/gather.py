@@ -24,11 +24,19 @@ import numpy as np
 
 from .cut import KdTree, covered_area
 from .photons import cosine_fans
+from .raytrace import run_chunks
 
 R2 = np.array([0.7548776662466927, 0.5698402909980532])  # Roberts' R2 sequence, as direct.py
 RAYS_PER_CHUNK = 1 << 18
+GATHER_RAYS_PER_CHUNK = 1 << 16  # trace_gather's chunks: small enough that every core has some
 PAIRS_PER_CHUNK = 1 << 20
 POINTS_PER_CLUSTER = 16  # k-means runs on this many texels per cluster, drawn at random
+# One k-means step after the seeding places centres as well as three (tradeoff bench, 3
+# bounces: Cornell preview 0.0171 both over three seeds, the demo level's production 0.0163
+# / 0.0162, the window room's 0.0082 / 0.0083), each step costing about 0.3 s of the window
+# room's production bake (interleaved runs: 3.6-3.7, 3.9-4.0, 4.0-4.3 s for 1, 2, 3 steps).
+# None at all raises Cornell to 0.0204 and the level to 0.0223.
+KMEANS_ITERATIONS = 1
 
 
 def surface_area(tree: KdTree) -> float:
@@ -61,19 +69,20 @@ def _argmin_per_group(group, value, groups):
 
 
 def cluster_shading_points(points, normals, count: int, rng, alpha: float | None = None,
-                           iterations: int = 3, normal_split: float = 0.5):
+                           iterations: int | None = None, normal_split: float = 0.5):
     """Cluster centres among shading points: (K,) indices into ``points``.
 
     Adaptive seeding: ``count`` seeds spread evenly along the kd-tree order of the points
     (a space-filling order, so each seed owns one compact run of points), plus a second
     seed in runs whose normals spread wider than chord ``normal_split`` (about 29 degrees),
-    so creases get a cluster on each side.  Then k-means by the geometric distance with
-    alpha = 1 / cluster spacing, each point choosing among the centres within 1.25
-    spacings (a point with none keeps its cluster).  Centres snap to the member nearest the
-    mean (a real surface point and normal).
+    so creases get a cluster on each side.  Then ``iterations`` (default KMEANS_ITERATIONS)
+    steps of k-means by the geometric distance with alpha = 1 / cluster spacing, each point
+    choosing among the centres within 1.25 spacings (a point with none keeps its cluster).
+    Centres snap to the member nearest the mean (a real surface point and normal).
     k-means runs on POINTS_PER_CLUSTER random points per cluster, which places centres as
     well as all points would.
     """
+    iterations = KMEANS_ITERATIONS if iterations is None else iterations
     points = np.asarray(points, np.float64)
     normals = np.asarray(normals, np.float64)
     n = len(points)
@@ -185,7 +194,9 @@ class GatherHits:
 
 def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> GatherHits:
     """The gather rays of ``final_gather`` traced: cosine-distributed, stratified by an R2
-    sequence rotated per point; rays below the geometric surface are not traced."""
+    sequence rotated per point; rays below the geometric surface are not traced.  Chunks of
+    points run on every core at once (numpy and embreex release the GIL), each with its own
+    random stream, so the result does not depend on the thread count."""
     points = np.asarray(points, np.float64)
     normals = np.asarray(normals, np.float64)
     geo = np.asarray(geometric_normals, np.float64)
@@ -193,36 +204,39 @@ def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> 
     rays = max(int(rays), 1)
     inv_distance = np.zeros(k)
     hits = np.zeros(k)
-    parts = []
-    traced = 0
-    per_chunk = max(1, RAYS_PER_CHUNK // rays)
-    for start in range(0, k, per_chunk):
-        sl = slice(start, min(start + per_chunk, k))
+    per_chunk = max(1, GATHER_RAYS_PER_CHUNK // rays)
+    starts = list(range(0, k, per_chunk))
+    seeds = rng.integers(0, 2**63 - 1, size=len(starts))
+    parts = [None] * len(starts)
+    steps = (np.arange(rays) + 0.5)[:, None] * R2[None]
+    lift = tracer.offset(points)[:, None].astype(np.float64)
+    origins = (points + geo * lift).astype(np.float32)
+
+    def work(j):
+        sl = slice(starts[j], min(starts[j] + per_chunk, k))
         m = sl.stop - sl.start
-        rotation = rng.random((m, 1, 2))
-        u = np.mod(rotation + ((np.arange(rays) + 0.5)[:, None] * R2[None])[None], 1.0)
-        owner = np.repeat(np.arange(m), rays)
-        d = cosine_fans(normals[sl], u)
-        up = (np.matmul(d, geo[sl][:, :, None])[..., 0] > 0).ravel()
-        d = d.reshape(-1, 3)
-        lift = tracer.offset(points[sl])[:, None].astype(np.float64)
-        origin = (points[sl] + geo[sl] * lift)[owner]
-        t, prim = tracer.intersect(origin[up], d[up])
-        traced += int(up.sum())
+        rotation = np.random.default_rng(seeds[j]).random((m, 1, 2))
+        d = cosine_fans(normals[sl], np.mod(rotation + steps[None], 1.0)).astype(np.float32)
+        up = np.flatnonzero(np.matmul(d, geo[sl][:, :, None].astype(np.float32))[..., 0].ravel() > 0)
+        d = d.reshape(-1, 3)[up]
+        owner = up // rays
+        t, prim = tracer.intersect(origins[sl][owner], d, serial=True)
         hit = prim >= 0
-        ray_index = np.flatnonzero(up)[hit]
-        t = t[hit].astype(np.float64)
-        prim = prim[hit]
-        y = origin[ray_index] + d[ray_index] * t[:, None]
+        ray_index, owner, d = up[hit], owner[hit], d[hit]
+        t, prim = t[hit].astype(np.float64), prim[hit]
+        y = origins[sl][owner].astype(np.float64) + d.astype(np.float64) * t[:, None]
         ny = np.take(tracer.face_normals, prim, axis=0).astype(np.float64)
-        ny *= np.where(np.einsum("ij,ij->i", ny, d[ray_index], optimize=True) > 0, -1.0, 1.0)[:, None]
-        parts.append((ray_index + start * rays, y, ny, prim))
-        inv_distance[sl] = np.bincount(owner[ray_index], 1.0 / np.maximum(t, 1e-300), minlength=m)
-        hits[sl] = np.bincount(owner[ray_index], minlength=m)
+        ny *= np.where(np.einsum("ij,ij->i", ny, d, optimize=True) > 0, -1.0, 1.0)[:, None]
+        parts[j] = (ray_index + sl.start * rays, y, ny, prim, len(up))
+        inv_distance[sl] = np.bincount(owner, 1.0 / np.maximum(t, 1e-300), minlength=m)
+        hits[sl] = np.bincount(owner, minlength=m)
+
+    run_chunks(work, len(starts), getattr(tracer, "threads", 1))
     with np.errstate(divide="ignore"):
         distance = np.where(hits > 0, hits / np.maximum(inv_distance, 1e-300), np.inf)
+    traced = int(sum(part[4] for part in parts))
     if parts:
-        ray, y, ny, prim = (np.concatenate(a) for a in zip(*parts))
+        ray, y, ny, prim = (np.concatenate(a) for a in list(zip(*parts))[:4])
     else:
         ray, y, ny, prim = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
     return GatherHits(k, rays, ray, y, ny, prim, distance, traced)
