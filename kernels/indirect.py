@@ -265,13 +265,18 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
 
         return read
 
+    reflects = albedo.max(axis=1) > 0
+
     def radiance_at(y, ny, prim):
         """Radiance leaving gather hits towards the gather origin: albedo / pi x E(y)."""
         start = time.perf_counter()
-        out = np.zeros((len(y), 3))
         # Black surfaces (a lamp's own mesh) reflect nothing: no lookup, no shadow rays.
-        live = np.flatnonzero(albedo[prim].max(axis=1) > 0)
-        y, ny, prim = y[live], ny[live], prim[live]
+        hits = len(y)
+        live = np.take(reflects, prim)
+        everything = bool(live.all())
+        if not everything:
+            live = np.flatnonzero(live)
+            y, ny, prim = y[live], ny[live], prim[live]
         e = np.zeros((len(y), 3))
         fields = lightmap.read(y, ny, prim) if lightmap is not None else []
 
@@ -292,15 +297,20 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         if exact_direct or emitters_exact:
             clock = time.perf_counter()
             rays_before = tracer.ray_count
-            traced = from_map(0, "direct lookups at hits") if direct_from_map else np.arange(len(y))
-            if len(traced):
+            traced = from_map(0, "direct lookups at hits") if direct_from_map else slice(None)
+            at = (y, ny) if isinstance(traced, slice) else (y[traced], ny[traced])
+            if len(at[0]):
                 e[traced] += np.pi * direct.direct_light(
-                    tracer, y[traced], ny[traced], ny[traced], active if exact_direct else [],
-                    emitters if emitters_exact else None, hit_settings, rng).astype(np.float64)
+                    tracer, at[0], at[1], at[1], active if exact_direct else [],
+                    emitters if emitters_exact else None, hit_settings, rng)
             stats["direct rays at hits"] += tracer.ray_count - rays_before
             seconds["direct at gather hits"] += time.perf_counter() - clock
         inside["seconds"] += time.perf_counter() - start
-        out[live] = albedo[prim] * e / np.pi
+        e *= np.take(albedo, prim, axis=0) / np.pi
+        if everything:
+            return e
+        out = np.zeros((hits, 3))
+        out[live] = e
         return out
 
     clock = time.perf_counter()

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import atlas, direct, post, texels
-from .raytrace import Tracer
+from .raytrace import Tracer, run_chunks
 from .scene import AUTO_MAP, MAP_COST_IN_RAYS, BakeError, BakeSettings, LightSnapshot, MeshSnapshot, validate_settings
 
 
@@ -84,6 +84,7 @@ def usable_triangles(mesh: MeshSnapshot) -> np.ndarray:
 
 
 LOOKUP_CONTRAST = 0.5  # a hit reads the lightmap where its texels lie within 2x of each other
+LOOKUP_CHUNK = 1 << 16  # hits per chunk of a lookup (chunks run on every core at once)
 
 
 class LightmapLookup:
@@ -149,7 +150,23 @@ class LightmapLookup:
     def taps(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
         """Where hits read the pages, for ``read_taps``: (H hits, rows (R,) of the hits on a baked
         side, texels (R, 4) int32, bilinear weights (R, 4) float32, 0 on uncovered texels).  They
-        hold for every lookup built on the same pages, whatever their values."""
+        hold for every lookup built on the same pages, whatever their values.  Chunks of hits
+        run on every core at once."""
+        starts = list(range(0, len(y), LOOKUP_CHUNK))
+        parts = [None] * len(starts)
+
+        def work(k):
+            sl = slice(starts[k], starts[k] + LOOKUP_CHUNK)
+            rows, index, weight = self._taps(y[sl], ny[sl], prim[sl])
+            parts[k] = (rows + starts[k], index, weight)
+
+        run_chunks(work, len(starts), getattr(self.tracer, "threads", 1))
+        if not parts:
+            return len(y), np.zeros(0, np.int64), np.zeros((0, 4), np.int32), np.zeros((0, 4), np.float32)
+        rows, index, weight = (np.concatenate(a) for a in zip(*parts))
+        return len(y), rows, index, weight
+
+    def _taps(self, y, ny, prim):
         page = np.take(self.prim_page, prim)
         face = np.take(self.tracer.face_normals, prim, axis=0)
         side = (face[:, 0] * ny[:, 0] + face[:, 1] * ny[:, 1] + face[:, 2] * ny[:, 2]) * np.take(self.prim_side, prim)
@@ -167,30 +184,36 @@ class LightmapLookup:
                            + np.clip(x0[:, 0] + dx, 0, width - 1))
             weight[:, c] = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1])
         weight[np.isnan(np.take(self.level[:, 0], index))] = 0.0
-        return len(y), rows, index, weight
+        return rows, index, weight
 
     def read_taps(self, taps, tested=None):
-        """``read`` at hits whose ``taps`` are known."""
+        """``read`` at hits whose ``taps`` are known (chunks of them on every core at once)."""
         count, rows, index, weight = taps
         out = [(np.zeros((count, 3)), np.zeros(count, bool)) for _ in range(self.fields)]
-        if len(rows) == 0:
-            return out
-        wsum = weight.sum(axis=1)
-        total = np.einsum("rc,rck->rk", weight, np.take(self.texels, index, axis=0), optimize=True)
-        good = np.repeat((wsum > 0)[:, None], self.fields, axis=1)
         tested = np.ones(self.fields, bool) if tested is None else np.asarray(tested, bool)
-        if tested.any():
-            # Texels that differ hold an edge (a shadow, the ceiling a flush lamp lights from
-            # behind: 40x its visible neighbours in the Cornell box), which their footprint
-            # averages: there the hit traces its own rays.
-            level = np.take(self.level, index, axis=0)  # (R, 4, F), NaN on uncovered texels
-            low = np.fmin.reduce(level, axis=1)  # fmin and fmax skip NaN (all NaN: wsum is 0)
-            high = np.fmax.reduce(level, axis=1)
-            good &= ~tested[None, :] | (low >= LOOKUP_CONTRAST * high)
-        for f, (e, ok) in enumerate(out):
-            g = good[:, f]
-            e[rows[g]] = np.pi * total[g, 3 * f:3 * f + 3] / wsum[g, None]
-            ok[rows[g]] = True
+        starts = list(range(0, len(rows), LOOKUP_CHUNK))
+
+        def work(k):
+            sl = slice(starts[k], starts[k] + LOOKUP_CHUNK)
+            w = weight[sl]
+            wsum = w.sum(axis=1)
+            total = np.einsum("rc,rck->rk", w, np.take(self.texels, index[sl], axis=0), optimize=True)
+            good = np.repeat((wsum > 0)[:, None], self.fields, axis=1)
+            if tested.any():
+                # Texels that differ hold an edge (a shadow, the ceiling a flush lamp lights from
+                # behind: 40x its visible neighbours in the Cornell box), which their footprint
+                # averages: there the hit traces its own rays.
+                level = np.take(self.level, index[sl], axis=0)  # (R, 4, F), NaN on uncovered texels
+                low = np.fmin.reduce(level, axis=1)  # fmin and fmax skip NaN (all NaN: wsum is 0)
+                high = np.fmax.reduce(level, axis=1)
+                good &= ~tested[None, :] | (low >= LOOKUP_CONTRAST * high)
+            at = rows[sl]
+            for f, (e, ok) in enumerate(out):
+                g = good[:, f]
+                e[at[g]] = np.pi * total[g, 3 * f:3 * f + 3] / wsum[g, None]
+                ok[at[g]] = True
+
+        run_chunks(work, len(starts), getattr(self.tracer, "threads", 1))
         return out
 
     def irradiance(self, y: np.ndarray, ny: np.ndarray, prim: np.ndarray):
