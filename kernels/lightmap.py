@@ -117,7 +117,7 @@ class LightmapLookup:
         self.prim_page = np.where(usable & (det > 0), self.prim_page, -1)
         inverse = np.stack([np.stack([gram[:, 1, 1], -gram[:, 0, 1]], 1), np.stack([-gram[:, 1, 0], gram[:, 0, 0]], 1)],
                            axis=1) / np.where(det > 0, det, 1.0)[:, None, None]
-        self.prim_map = np.einsum("pij,pjk,plk->pil", uv_edges, inverse, edges)  # (P, 2, 3)
+        self.prim_map = np.matmul(np.matmul(uv_edges, inverse), edges.transpose(0, 2, 1))  # (P, 2, 3)
         self.prim_offset = uv[:, 0] - np.einsum("pij,pj->pi", self.prim_map, corner[:, 0], optimize=True)
         self._set_pages(pages, covered)
 

@@ -126,15 +126,15 @@ def rasterize(uv_px: np.ndarray, width: int, height: int) -> Coverage:
         hi = box_hi[tri]
         # Edge tests alone over-reach at sharp corners; the bounding box clips them.
         in_box = (x + 1 > lo[:, 0]) & (x < hi[:, 0]) & (y + 1 > lo[:, 1]) & (y < hi[:, 1])
-        touch = ok & in_box & np.all(ws >= -grow, axis=1)
-        bary = ws / np.abs(np.where(ok, area, 1.0))[:, None]
+        touch = np.flatnonzero(ok & in_box & np.all(ws >= -grow, axis=1))
+        bary = ws[touch] / np.abs(area[touch])[:, None]
         score = bary.min(axis=1)
         clamped = np.clip(bary, 0.0, None)
         clamped /= np.maximum(clamped.sum(axis=1, keepdims=True), 1e-30)
-        texels.append((y * width + x)[touch])
+        texels.append(y[touch] * width + x[touch])
         tris.append(tri[touch])
-        barys.append(clamped[touch])
-        scores.append(score[touch])
+        barys.append(clamped)
+        scores.append(score)
     if not texels:
         empty = np.zeros(0, np.int64)
         return Coverage(width, height, empty, empty, np.zeros((0, 3), np.float32), np.zeros(0, bool))
@@ -142,11 +142,19 @@ def rasterize(uv_px: np.ndarray, width: int, height: int) -> Coverage:
     tri = np.concatenate(tris)
     bary = np.concatenate(barys)
     score = np.concatenate(scores)
-    order = np.lexsort((-score, texel))
-    texel, tri, bary, score = texel[order], tri[order], bary[order], score[order]
-    first = np.ones(len(texel), bool)
-    first[1:] = texel[1:] != texel[:-1]
-    return Coverage(width, height, texel[first], tri[first], bary[first].astype(np.float32), score[first] >= 0)
+    # Each texel keeps its best-scoring candidate (the first of equals), in texel order: one
+    # stable integer sort and a max per run (a lexsort by texel and score took 3x as long).
+    order = np.argsort(texel, kind="stable")
+    texel_sorted, score_sorted = texel[order], score[order]
+    start = np.ones(len(order), bool)
+    start[1:] = texel_sorted[1:] != texel_sorted[:-1]
+    run = np.cumsum(start) - 1
+    best = np.maximum.reduceat(score_sorted, np.flatnonzero(start))
+    winner = np.flatnonzero(score_sorted == best[run])
+    first = np.ones(len(winner), bool)
+    first[1:] = run[winner[1:]] != run[winner[:-1]]
+    keep = order[winner[first]]
+    return Coverage(width, height, texel[keep], tri[keep], bary[keep].astype(np.float32), score[keep] >= 0)
 
 
 @dataclass
