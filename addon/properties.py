@@ -15,7 +15,7 @@ from ..kernels import skylight as sky_model
 # in the preset menu's tooltips.
 PRESETS = (
     ("draft", "Draft", "32 shadow and 64 emissive rays, a sun shadow map where it costs less than rays, "
-     "64 gather rays, 100k photons where the bounces need them. Measured: demo level 2.3 s at 4.5% error, "
+     "128 gather rays, 100k photons where the bounces need them. Measured: demo level 2.3 s at 4.5% error, "
      "Cornell box 0.60 s at 3.1%"),
     ("preview", "Preview", "64 shadow and 128 emissive rays, 160 gather rays, 300k photons where the bounces "
      "need them. Measured: demo level 5.0 s at 2.4% error, Cornell box 0.90 s at 1.8%"),
@@ -271,7 +271,7 @@ class ZenithSceneSettings(Properties):
                                  max=10.0)
     texels_per_cluster: IntProperty(name="Texels per Cluster", description="Texels per shading-point "
                                     "cluster of the final gather (fewer: more gathers, finer indirect light)",
-                                    default=20, min=1, soft_max=10_000)
+                                    default=12, min=1, soft_max=10_000)
     gather_rays: IntProperty(name="Gather Rays", description="Cosine-distributed rays per gather", default=160,
                              min=1, soft_max=4096)
     sky: PointerProperty(type=ZenithSkySettings, name="Sky")

@@ -60,11 +60,11 @@ PRESETS = {
     # photons (bounce_source "photons", or a reflector without a lightmap); gather hits trace
     # one shadow ray per light where they cannot read the lightmap (two at production took
     # +0.4-1.4 s on the tradeoff bench's scenes for the same error).
-    "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, texels_per_cluster=48,
-                  max_clusters=1000, gather_rays=64, accuracy=0.4, refine_levels=1, direct_at_hits="exact",
+    "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, texels_per_cluster=24,
+                  max_clusters=2000, gather_rays=128, accuracy=0.4, refine_levels=1, direct_at_hits="exact",
                   shadow_samples=1),
-    "preview": dict(photons=300_000, photons_per_estimate=100, cut_threshold=0.2, texels_per_cluster=20,
-                    max_clusters=3000, gather_rays=160, accuracy=0.3, refine_levels=2, direct_at_hits="exact",
+    "preview": dict(photons=300_000, photons_per_estimate=100, cut_threshold=0.2, texels_per_cluster=12,
+                    max_clusters=4000, gather_rays=160, accuracy=0.3, refine_levels=2, direct_at_hits="exact",
                     shadow_samples=1),
     "production": dict(photons=500_000, photons_per_estimate=150, cut_threshold=0.1, texels_per_cluster=6,
                        max_clusters=8000, gather_rays=256, accuracy=0.25, refine_levels=2, direct_at_hits="exact",
@@ -80,7 +80,14 @@ PRESETS = {
 # lightmap passes, preview's 16 texels per cluster and 128 rays -> 20 and 160 (the same rays)
 # took the window room from 0.0104-0.0106 at 2.0-2.6 s to 0.0095-0.0101 at 1.7-2.0 s (two
 # seeds); the demo level and level_380k kept their error in the same or less time, the
-# Cornell box read 0.0180-0.0186 instead of 0.0177-0.0182.
+# Cornell box read 0.0180-0.0186 instead of 0.0177-0.0182.  Once the gather ran on both
+# cores with one k-means step, draft's 48 texels per cluster, 1000 clusters at most and 64
+# rays -> 24, 2000 and 128 took the demo level from 0.044 to 0.029 (1.9 -> 2.7 s), level_380k
+# from 0.045 to 0.032 (4.7 -> 5.6 s), the window room from 0.0155 to 0.0114, the Cornell box
+# from 0.030 to 0.021 (three seeds, 0.33 -> 0.40 s); preview's 20 texels per cluster and 3000
+# clusters at most -> 12 and 4000 took them from 0.0253 to 0.0212, 0.0278 to 0.0243, 0.0103
+# to 0.0095 and 0.0176 to 0.0158 for 0-20% more time.  Production at 4 texels per cluster or
+# 384 rays: mixed (the window room worse, the rest 4-9% better for 14-50% more time).
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
 CUT_AT_TEXELS = True  # hits read the cut at the texels where texels are fewer than the first gather rays
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256,
