@@ -175,6 +175,7 @@ def light_snapshots(scene, depsgraph, view_layer=None):
                              casts_shadows=bool(light.use_shadow))
         if light.type in ("POINT", "SPOT"):
             snap.radius = float(light.shadow_soft_size)
+            snap.soft_falloff = bool(getattr(light, "use_soft_falloff", True))
             if light.type == "SPOT":
                 snap.spot_size = float(light.spot_size)
                 snap.spot_blend = float(light.spot_blend)

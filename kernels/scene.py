@@ -79,7 +79,9 @@ class LightSnapshot:
         W/m^2 for the sun (its strength).
     position: (3,) world, metres.  direction: (3,) unit, the way the light points (-Z local).
     axis_u, axis_v: (3,) unit local X and Y in world space (area lights).
-    radius: point/spot sphere radius, metres.  spot_size: full cone angle, rad.
+    radius: point/spot radius, metres.  soft_falloff: Blender's Soft Falloff (its default): a
+        point light with a radius is a disk facing the shading point, not a sphere (Cycles'
+        kernel/light/point.h; spot lights stay spheres).  spot_size: full cone angle, rad.
     sun_angle: full angular diameter, rad.  size_u, size_v: area light extents, metres.
     spread: area light spread, rad.  normalize: area power divided by area.
     samples: shadow rays per texel for this light (scaled by the preset).
@@ -93,6 +95,7 @@ class LightSnapshot:
     axis_u: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0]))
     axis_v: np.ndarray = field(default_factory=lambda: np.array([0.0, 1.0, 0.0]))
     radius: float = 0.0
+    soft_falloff: bool = True
     spot_size: float = np.pi / 4
     spot_blend: float = 0.15
     sun_angle: float = 0.0

@@ -126,12 +126,39 @@ def test_spot_light_equals_point_light_inside_its_cone_and_is_dark_outside():
 
 
 def test_sphere_light_irradiance_equals_point_light_when_fully_visible():
+    """Soft Falloff off: a true sphere, whose irradiance wholly above the horizon is a point
+    light's (Newton's shell theorem for the cosine-weighted cap)."""
     power = np.full(3, 100.0)
-    sphere = LightSnapshot("s", "POINT", power, position=np.array([0.0, 0.0, 2.0]), radius=0.5)
+    sphere = LightSnapshot("s", "POINT", power, position=np.array([0.0, 0.0, 2.0]), radius=0.5,
+                           soft_falloff=False)
     point = LightSnapshot("p", "POINT", power, position=np.array([0.0, 0.0, 2.0]))
-    value_s = bake_points([sphere], [[0, 0, 0]], [UP], samples=4096)
-    value_p = bake_points([point], [[0, 0, 0]], [UP])
-    np.testing.assert_allclose(value_s, value_p, rtol=0.01)
+    points = np.array([[0.0, 0.0, 0.0], [1.0, 0.5, 0.0]])
+    value_s = bake_points([sphere], points, [UP, UP], samples=4096)
+    value_p = bake_points([point], points, [UP, UP])
+    np.testing.assert_allclose(value_s, value_p, rtol=1e-5)
+
+
+def test_soft_falloff_point_light_is_a_disk_facing_the_texel():
+    """Blender's default Soft Falloff: Cycles lights a point from a Lambertian disk of the
+    light's radius facing it, radiance P / (4 pi^2 r^2) (intern/cycles/kernel/light/point.h).
+    On its axis that is E = P / (4 pi (d^2 + r^2)), d^2 / (d^2 + r^2) of the sphere's; off axis
+    the cone of the disk is tilted by theta, E x cos(theta).  Through the rays alone (the
+    closed form off) the same within 0.5%."""
+    power, radius = 100.0, 0.5
+    light = LightSnapshot("p", "POINT", np.full(3, power), position=np.array([0.0, 0.0, 2.0]), radius=radius)
+    points = np.array([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    d2 = np.array([4.0, 1.5**2 + 4.0, 1.0])
+    cos = np.array([1.0, 2.0 / np.sqrt(1.5**2 + 4.0), 1.0])
+    expected = power / (4 * np.pi * (d2 + radius**2)) * cos / np.pi
+    value = bake_points([light], points, [UP] * 3, samples=256)[:, 0]
+    np.testing.assert_allclose(value, expected, rtol=1e-5)
+    cost = direct.ANALYTIC_RAYS
+    try:
+        direct.ANALYTIC_RAYS = 1 << 30
+        sampled = bake_points([light], points, [UP] * 3, samples=1024)[:, 0]
+    finally:
+        direct.ANALYTIC_RAYS = cost
+    np.testing.assert_allclose(sampled, expected, rtol=0.005)
 
 
 def test_area_light_spread_keeps_power_and_narrows_the_beam():
@@ -266,7 +293,8 @@ def test_adaptive_shadow_rays_stop_where_lit_or_shadowed_and_keep_the_penumbra_m
     big = 100.0
     verts = np.array([[-big, -big, 2.0], [0, -big, 2.0], [0, big, 2.0], [-big, big, 2.0]])
     tracer = Tracer(verts, np.array([[0, 1, 2], [0, 2, 3]]))
-    light = LightSnapshot("p", "POINT", np.full(3, 100.0), position=np.array([0.0, 0.0, 4.0]), radius=0.5)
+    light = LightSnapshot("p", "POINT", np.full(3, 100.0), position=np.array([0.0, 0.0, 4.0]), radius=0.5,
+                          soft_falloff=False)
     x = np.linspace(-2.0, 2.0, 400)
     points = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
     normals = np.tile(UP, (len(x), 1))
