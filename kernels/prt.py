@@ -33,6 +33,7 @@ import math
 import numpy as np
 
 from . import sh
+from .direct import concentric_disk
 from .raytrace import run_chunks
 from .texels import orthonormal_basis
 
@@ -52,14 +53,7 @@ def stratified_disk_cosine_directions(count: int, rays: int, rng) -> np.ndarray:
     i = np.arange(rays)
     cell = np.stack([(i % cols).astype(np.float64), (i // cols).astype(np.float64)], axis=-1)
     u = (cell[None] + rng.random((count, rays, 2))) / np.array([cols, rows], np.float64)
-    a = 2.0 * u - 1.0
-    ax, ay = a[..., 0], a[..., 1]
-    first = np.abs(ax) > np.abs(ay)
-    r = np.where(first, ax, ay)
-    safe_x = np.where(ax == 0.0, 1.0, ax)
-    safe_y = np.where(ay == 0.0, 1.0, ay)
-    phi = np.where(first, (np.pi / 4.0) * ay / safe_x, np.pi / 2.0 - (np.pi / 4.0) * ax / safe_y)
-    x, y = r * np.cos(phi), r * np.sin(phi)
+    x, y = concentric_disk(u)
     z = np.sqrt(np.clip(1.0 - x * x - y * y, 0.0, None))
     return np.stack([x, y, z], axis=-1).astype(np.float32)
 
