@@ -39,8 +39,8 @@ ADAPTIVE_ERROR = 0.01
 # fraction, sum(f V) / sum(f) over the same samples (Heitz, Hill & McGuire 2018).  Where
 # nothing shadows, that fraction is 1 with no noise.  Not within NEAR_FIELD footprints of a
 # light (the closed form is the texel centre's, the bake the footprint's mean), and only with
-# ANALYTIC_RAYS samples or more per polygon: a texel and polygon's closed form costs 1.3-1.8 us
-# here, about as much as 8 shadow rays.  Cornell box, preview's 128 emissive rays: direct error
+# ANALYTIC_RAYS samples or more per polygon: a texel and polygon's closed form costs 0.5-0.7 us
+# here (1.3-1.8 us where the horizon clips it), about as much as 3-8 shadow rays.  Cornell box, preview's 128 emissive rays: direct error
 # against Cycles' Direct bake 0.0114 -> 0.0056 (best 98%) in 0.41 -> 0.21 s.
 NEAR_FIELD = 4.0
 ANALYTIC_RAYS = 8
@@ -71,30 +71,44 @@ def projected_solid_angle(points: np.ndarray, normals: np.ndarray, corners: np.n
     winding).  Lambert's edge sum (Arvo 1994, eq. 3): 1/2 sum over the edges of the angle
     they subtend times the normal's component along the edge plane's normal, after the
     polygon is clipped to the tangent plane (Sutherland-Hodgman, one fixed slot per corner
-    and per edge crossing, so all pairs clip at once).
+    and per edge crossing, so all pairs clip at once; points that see every polygon wholly
+    above their horizon skip the clip).
     """
     m, (count, k) = len(points), corners.shape[:2]
     rel = corners[None] - points[:, None, None, :]  # (m, P, K, 3)
     h = np.einsum("mpkc,mc->mpk", rel, normals, optimize=True)
-    rel_next, h_next = np.roll(rel, -1, axis=2), np.roll(h, -1, axis=2)
-    above = h > 0
-    crossing = above != (h_next > 0)
-    t = h / np.where(crossing, h - h_next, 1.0)
-    cut = rel + (rel_next - rel) * t[..., None]
-    slots = np.stack([rel, cut], axis=3).reshape(m, count, 2 * k, 3)
-    valid = np.stack([above, crossing], axis=3).reshape(m, count, 2 * k)
-    # An empty slot repeats the last valid one before it (cyclically), a zero-length edge.
-    index = np.maximum.accumulate(np.where(valid, np.arange(2 * k), -1), axis=2)
-    index = np.where(index >= 0, index, index[..., -1:])
-    v = np.take_along_axis(slots, np.maximum(index, 0)[..., None], axis=2)
-    v /= np.maximum(np.linalg.norm(v, axis=3, keepdims=True), 1e-300)
+    out = np.zeros((m, count))
+    whole = (h > 0).all(axis=(1, 2))
+    if whole.any():
+        out[whole] = _edge_sum(rel[whole], normals[whole])
+    rest = np.flatnonzero(~whole)
+    if len(rest):
+        rel, h = rel[rest], h[rest]
+        rel_next, h_next = np.roll(rel, -1, axis=2), np.roll(h, -1, axis=2)
+        above = h > 0
+        crossing = above != (h_next > 0)
+        t = h / np.where(crossing, h - h_next, 1.0)
+        cut = rel + (rel_next - rel) * t[..., None]
+        slots = np.stack([rel, cut], axis=3).reshape(len(rest), count, 2 * k, 3)
+        valid = np.stack([above, crossing], axis=3).reshape(len(rest), count, 2 * k)
+        # An empty slot repeats the last valid one before it (cyclically), a zero-length edge.
+        index = np.maximum.accumulate(np.where(valid, np.arange(2 * k), -1), axis=2)
+        index = np.where(index >= 0, index, index[..., -1:])
+        v = np.take_along_axis(slots, np.maximum(index, 0)[..., None], axis=2)
+        out[rest] = np.where(valid.any(axis=2), _edge_sum(v, normals[rest]), 0.0)
+    return out
+
+
+def _edge_sum(v: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Lambert's edge sum of polygons with corners v (m, P, S, 3) relative to the points, (m, P)."""
+    v = v / np.maximum(np.linalg.norm(v, axis=3, keepdims=True), 1e-300)
     v_next = np.roll(v, -1, axis=2)
     cross = np.cross(v, v_next)
     sin = np.linalg.norm(cross, axis=3)
     angle = np.arctan2(sin, np.einsum("mpsc,mpsc->mps", v, v_next, optimize=True))
     along = np.einsum("mpsc,mc->mps", cross, normals, optimize=True)
     term = np.where(sin > 1e-12, angle / np.maximum(sin, 1e-300), 1.0) * along
-    return np.where(valid.any(axis=2), 0.5 * np.abs(term.sum(axis=2)), 0.0)
+    return 0.5 * np.abs(term.sum(axis=2))
 
 
 def _rectangle_corners(light: LightSnapshot) -> np.ndarray:
@@ -139,10 +153,6 @@ def unshadowed(light, points: np.ndarray, normals: np.ndarray, slack, samples: i
         front = (points - np.asarray(light.position, np.float64)) @ np.asarray(light.direction, np.float64) > 0
     else:
         return None
-    psa = projected_solid_angle(points, normals, corners)
-    if front is not None:
-        psa *= front[:, None]
-    value = psa @ radiance
     # A lower bound of each point's distance to each polygon: to its plane, or to its centre
     # less its radius.
     centre = corners.mean(axis=1)  # (P, 3)
@@ -150,9 +160,16 @@ def unshadowed(light, points: np.ndarray, normals: np.ndarray, slack, samples: i
     plane = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     plane /= np.maximum(np.linalg.norm(plane, axis=1, keepdims=True), 1e-300)
     rel = points[:, None] - centre[None]
-    gap = np.maximum(np.linalg.norm(rel, axis=2) - radius[None], np.abs(np.einsum("mpc,pc->mp", rel, plane)))
+    dist = np.linalg.norm(rel, axis=2)
+    gap = np.maximum(dist - radius[None], np.abs(np.einsum("mpc,pc->mp", rel, plane)))
     near = (gap <= reach[:, None]).any(axis=1)
-    value[near] = np.nan
+    value = np.full((len(points), 3), np.nan)
+    use = np.flatnonzero(~near)
+    if len(use):
+        psa = projected_solid_angle(points[use], normals[use], corners)
+        if front is not None:
+            psa *= front[use, None]
+        value[use] = psa @ radiance
     return value
 
 
