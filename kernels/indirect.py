@@ -53,9 +53,9 @@ from .scene import BOUNCE_SOURCES, BakeError, BakeSettings
 PRESETS = {
     # bench/indirect_kernels.py (kernels only, so photons: no lightmap to read), 4 bounces, 2
     # cores: seconds and RMS error against the closed forms for 41k texels in a sphere (point
-    # light) / 58k texels in an emissive room: draft 0.78 s 0.65% / 1.2 s 1.1%; preview 2.2 s
-    # 0.38% / 2.5 s 1.0%; production 6.6 s 0.29% / 6.3 s 0.76%.  The 2009 talk's size (253k
-    # triangles, 12 lights, 700k photons, 500k texels) bakes at preview in 30.5 s and 1.35 GB
+    # light) / 58k texels in an emissive room: draft 1.2 s 0.44% / 1.3 s 1.1%; preview 2.3 s
+    # 0.29% / 2.8 s 0.75%; production 5.4 s 0.20% / 5.7 s 0.81%.  The 2009 talk's size (253k
+    # triangles, 12 lights, 700k photons, 500k texels) bakes at preview in 34.5 s and 1.60 GB
     # peak (--scale).  Photon counts and cut thresholds apply where the bounces come from
     # photons (bounce_source "photons", or a reflector without a lightmap); gather hits trace
     # one shadow ray per light where they cannot read the lightmap (two at production took

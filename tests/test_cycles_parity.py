@@ -11,14 +11,15 @@ import bpy
 
 from scenes import add_light, cycles_diffuse_bake, erode, object_texels, small_room
 
-# Measured on this machine, preset 'production' (64 shadow rays) against Cycles at 256
-# samples, 8 texels/m, 2,814 texels inside charts: POINT 0.063, SPOT 0.183, SUN 0.076,
-# AREA_* 0.045, EMISSIVE 0.090 (Cycles 256 against Cycles 1024 samples: 0.008).  About 1% of texels carry most of it:
+# Measured on this machine, preset 'production' (128 shadow rays) against Cycles at 256
+# samples, 8 texels/m, 2,814 texels inside charts: POINT 0.050 (0.063 as a sphere, before
+# Soft Falloff's disk), SPOT 0.181, SUN 0.075, AREA_* 0.042-0.043, EMISSIVE 0.086 (Cycles 256
+# against Cycles 1024 samples: 0.008).  About 1% of texels carry most of it:
 # texels at the foot of a box whose sample point Zenith moves out from under the box
 # (the leak fix) where Cycles samples the texel centre in the dark.  Without the worst
 # 2% of texels every light type is within 2.5%.  Bounds are ~1.4x the measurement.
 BOUNDS = {
-    "POINT": 0.09, "SPOT": 0.26, "SUN": 0.11, "AREA_SQUARE": 0.065, "AREA_RECTANGLE": 0.065,
+    "POINT": 0.07, "SPOT": 0.26, "SUN": 0.11, "AREA_SQUARE": 0.065, "AREA_RECTANGLE": 0.065,
     "AREA_DISK": 0.065, "AREA_ELLIPSE": 0.065, "EMISSIVE": 0.13,
 }
 
