@@ -19,7 +19,7 @@ PRESETS = (
      "Cornell box 0.50 s at 2.1%"),
     ("preview", "Preview", "64 shadow and 128 emissive rays, 160 gather rays, 300k photons where the bounces "
      "need them. Measured: demo level 4.5 s at 2.2% error, Cornell box 0.74 s at 1.5%"),
-    ("production", "Production", "128 shadow and 256 emissive rays, 256 gather rays, 500k photons where the "
+    ("production", "Production", "96 shadow and 192 emissive rays, 256 gather rays, 500k photons where the "
      "bounces need them. Measured: demo level 7.5 s at 1.7% error, Cornell box 1.4 s at 1.2%"),
 )
 

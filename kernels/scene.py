@@ -145,10 +145,14 @@ class BakeSettings:
         # Cornell box (one emissive lamp; 32 / 64 / 128 emissive rays -> these) draft 0.3 s
         # 0.040 -> 0.4 s 0.031, preview 0.5 s 0.026 -> 0.8 s 0.018, production 1.3 s 0.015 ->
         # 1.7 s 0.012, Cycles' time at equal error over Zenith's 4.6 / 5.8 / 6.6x -> 5.7 / 7.1 / 7.4x.
+        # With the closed-form unshadowed light, production's 128 / 256 -> 96 / 192 (interleaved
+        # runs, 3 bounces): Cornell 1.27 s 0.0118 -> 1.10 s 0.0115 (three seeds), level_380k
+        # 10.7 s 0.0208 -> 9.6 s 0.0210, the demo level 8.0 s 0.0166 -> 7.0 s 0.0170, the
+        # window room 2.85 s 0.0081 -> 2.65 s 0.0082 (64 / 128: 0.0122, 0.0213).
         table = {
             "draft": dict(shadow_samples=32, emissive_samples=64, sun_shadows="auto", sky_rays=32),
             "preview": dict(shadow_samples=64, emissive_samples=128, sky_rays=64),
-            "production": dict(shadow_samples=128, emissive_samples=256, sky_rays=256),
+            "production": dict(shadow_samples=96, emissive_samples=192, sky_rays=256),
         }
         if name not in table:
             raise BakeError(f"unknown preset {name!r}; choose one of {', '.join(table)}")
