@@ -11,7 +11,7 @@ import bpy
 
 from scenes import add_light, cycles_diffuse_bake, erode, object_texels, small_room
 
-# Measured on this machine, preset 'production' (128 shadow rays) against Cycles at 256
+# Measured on this machine, preset 'production' (96 shadow rays) against Cycles at 256
 # samples, 8 texels/m, 2,814 texels inside charts: POINT 0.050 (0.063 as a sphere, before
 # Soft Falloff's disk), SPOT 0.181, SUN 0.075, AREA_* 0.042-0.043, EMISSIVE 0.086 (Cycles 256
 # against Cycles 1024 samples: 0.008).  About 1% of texels carry most of it:
