@@ -5,9 +5,10 @@ radiance a white Lambertian surface reflects (REFERENCES.md, measured).
 Soft lights are integrated by Monte Carlo with many shadow rays: uniform
 cone sampling of sphere and sun discs (solid-angle pdf), uniform area
 sampling of area lights and emissive triangles (area pdf, Pharr et al.,
-PBRT 3rd ed., 13.6 and 14.2).  Where a polygonal light's unshadowed irradiance
-has a closed form (Lambert's edge sum, ``projected_solid_angle``; a sphere above
-the horizon), the rays estimate only the fraction of it that is not shadowed.
+PBRT 3rd ed., 13.6 and 14.2).  Where a light's unshadowed irradiance has a
+closed form (Lambert's edge sum for polygons, ``projected_solid_angle``; a point
+light's sphere or disk above the horizon), the rays estimate only the fraction
+of it that is not shadowed.
 """
 
 from __future__ import annotations
@@ -34,14 +35,15 @@ RAYS_PER_BATCH = 1 << 18
 ADAPTIVE_FROM = 32
 ADAPTIVE_SHARE = 4
 ADAPTIVE_ERROR = 0.01
-# Lights with a closed form (emissive triangles, rectangular area lights of full spread, sphere
-# lights wholly above the horizon): the texel's unshadowed irradiance is exact and its rays estimate only the shadowed
-# fraction, sum(f V) / sum(f) over the same samples (Heitz, Hill & McGuire 2018).  Where
-# nothing shadows, that fraction is 1 with no noise.  Not within NEAR_FIELD footprints of a
-# light (the closed form is the texel centre's, the bake the footprint's mean), and only with
-# ANALYTIC_RAYS samples or more per polygon: a texel and polygon's closed form costs 0.5-0.7 us
-# here (1.3-1.8 us where the horizon clips it), about as much as 3-8 shadow rays.  Cornell box, preview's 128 emissive rays: direct error
-# against Cycles' Direct bake 0.0114 -> 0.0056 (best 98%) in 0.41 -> 0.21 s.
+# Lights with a closed form (emissive triangles, rectangular area lights of full spread, point
+# lights' spheres or Soft Falloff disks wholly above the horizon): the texel's unshadowed
+# irradiance is exact and its rays estimate only the shadowed fraction, sum(f V) / sum(f) over
+# the same samples (Heitz, Hill & McGuire 2018).  Where nothing shadows, that fraction is 1
+# with no noise.  Not within NEAR_FIELD footprints of a light (the closed form is the texel
+# centre's, the bake the footprint's mean), and only with ANALYTIC_RAYS samples or more per
+# polygon: a texel and polygon's closed form costs 0.5-0.7 us here (1.3-1.8 us where the
+# horizon clips it), about as much as 3-8 shadow rays.  Cornell box, preview's 128 emissive
+# rays: direct error against Cycles' Direct bake 0.0114 -> 0.0056 (best 98%) in 0.41 -> 0.21 s.
 NEAR_FIELD = 4.0
 ANALYTIC_RAYS = 8
 # Up to RANKED_TRIANGLES emissive triangles each take the R2 points in their own order (the
