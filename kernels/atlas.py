@@ -9,12 +9,42 @@ and padding, so a re-bake never re-unwraps an unchanged mesh.
 
 from __future__ import annotations
 
+import atexit
 import os
+import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from .scene import BakeError
+
+
+# xatlas's task scheduler can hang in its destructor: it wakes its worker threads without
+# their mutex, so a worker still on its way to sleep misses the wake-up and the destructor
+# joins it for ever (seen once in CI: the main thread in TaskScheduler::~TaskScheduler, a worker
+# in its condition wait).  An atlas is therefore destroyed only once its workers have been idle
+# for ATLAS_SETTLE_SECONDS, at a later unwrap or at exit.
+ATLAS_SETTLE_SECONDS = 0.1
+_retired: list = []  # (time its generate returned, atlas)
+_retired_lock = threading.Lock()
+
+
+def _retire(atlas) -> None:
+    """Keep ``atlas`` until its workers have settled; destroy the older ones that have."""
+    now = time.monotonic()
+    with _retired_lock:
+        settled = [a for t, a in _retired if now - t >= ATLAS_SETTLE_SECONDS]
+        _retired[:] = [(t, a) for t, a in _retired if now - t < ATLAS_SETTLE_SECONDS] + [(now, atlas)]
+    del settled  # the last references: the settled atlases are destroyed here
+
+
+@atexit.register
+def _destroy_retired() -> None:
+    with _retired_lock:
+        if _retired:
+            time.sleep(max(0.0, ATLAS_SETTLE_SECONDS - (time.monotonic() - _retired[-1][0])))
+        _retired.clear()
 
 
 @dataclass
@@ -88,6 +118,7 @@ def _xatlas_unwrap(positions, triangles, density, padding) -> ObjectChart:
     atlas.generate(pack_options=pack)
     _, indices, uvs = atlas[0]
     width, height = int(atlas.width), int(atlas.height)
+    _retire(atlas)
     uv = uvs[indices.astype(np.int64)] * np.array([width, height], np.float32)
     # xatlas leaves degenerate triangles out of every chart; park them at the origin.
     uv = np.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)
