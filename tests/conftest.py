@@ -19,8 +19,16 @@ sys.path.insert(0, ROOT)
 os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="zenith-user-"))
 
 
+SESSION_LIMIT_SECONDS = 1800  # the suite takes about 80 s here
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "cycles: compares against a Cycles bake (slow)")
+    # A hang (a native thread pool's lost wake-up, say) prints every thread's stack and ends
+    # the run, instead of holding CI until its own limit.
+    import faulthandler
+
+    faulthandler.dump_traceback_later(SESSION_LIMIT_SECONDS, exit=True)
 
 
 @pytest.fixture(scope="session")
