@@ -367,7 +367,7 @@ def test_unshadowed_polygon_lights_take_their_closed_form_with_a_quarter_of_the_
 def test_light_half_hidden_by_a_ledge_reads_the_closed_form_of_its_visible_half():
     """A ledge just under the light, its edge above the texel, hides the light's x < 0 half:
     E = two corner rectangles of the x > 0 half.  The rays estimate the visible fraction of
-    the closed-form whole.  Measured within 0.1% at 1,024 rays (area light and emitters);
+    the closed-form whole.  Measured at 1,024 rays: 0.03% (area light) and 0.4% (emitters) off;
     asserted 1%."""
     side, height, radiance = 1.0, 0.7, 2.0
     light, emitters = light_and_emitters_above(side, height, radiance)
