@@ -83,3 +83,33 @@ def test_footprint_samples_stay_inside_their_triangle_and_average_the_covered_sq
     np.testing.assert_allclose(p.mean(axis=0)[:2], [x[below].mean(), y[below].mean()], atol=2e-3)
     positions_used, uses = np.unique(np.round(p[:, :2], 5), axis=0, return_counts=True)
     assert len(positions_used) == below.sum() and set(uses) == {1, 2}
+
+
+def test_an_xatlas_atlas_outlives_its_unwrap_until_its_workers_have_settled():
+    """xatlas's destructor can hang when it runs while a worker thread is on its way to sleep
+    (kernels/atlas.py): an atlas is kept for ATLAS_SETTLE_SECONDS after its unwrap and
+    destroyed at the first unwrap after that, not at the end of its own."""
+    import gc
+    import time
+    import weakref
+
+    from kernels import atlas
+
+    class Stand:  # stands for an xatlas.Atlas: only its lifetime matters here
+        pass
+
+    first = Stand()
+    gone = weakref.ref(first)
+    atlas._retire(first)
+    del first
+    gc.collect()
+    assert gone() is not None  # kept: its workers may still be going to sleep
+    atlas._retire(Stand())
+    assert gone() is not None  # a second unwrap at once keeps it too
+    time.sleep(atlas.ATLAS_SETTLE_SECONDS * 1.2)
+    atlas._retire(Stand())
+    gc.collect()
+    assert gone() is None  # settled, then destroyed by the next unwrap
+    chart = atlas._xatlas_unwrap(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float),
+                                 np.array([[0, 1, 2], [0, 2, 3]]), 10.0, 1)
+    assert chart.uv.shape == (2, 3, 2) and np.isfinite(chart.uv).all()
