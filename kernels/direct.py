@@ -571,34 +571,30 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
         dist = np.sqrt(np.einsum("...k,...k->...", to_light, to_light, optimize=True))
         axis = to_light / np.maximum(dist, f32(1e-30))[..., None]
         r = f32(light.radius)
+        if r > 0:
+            from .texels import orthonormal_basis
+
+            t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
+            t, b = t.astype(f32).reshape(axis.shape), b.astype(f32).reshape(axis.shape)
         if r > 0 and light.soft_falloff and light.kind == "POINT":
             # Cycles' Soft Falloff (intern/cycles/kernel/light/point.h): a Lambertian disk of
             # radius r facing the shading point, of the sphere's radiance P / (4 pi^2 r^2),
             # sampled uniformly by area.  Cycles' parity, a point light of radius 0.25: mean
             # 1.014 -> 1.004 of Cycles', best 98% 0.013 -> 0.005 against the sphere.
-            from .texels import orthonormal_basis
-
-            t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
             dx, dy = concentric_disk(u)
-            shape = axis.shape if axis.shape[0] == u.shape[0] else (u.shape[0],) + axis.shape[1:]
-            t = np.broadcast_to(t.astype(f32).reshape(axis.shape), shape)
-            b = np.broadcast_to(b.astype(f32).reshape(axis.shape), shape)
             x = centre + r * (t * dx[..., None] + b * dy[..., None])
             to_x = x - o
             t_hit = np.sqrt(np.einsum("smk,smk->sm", to_x, to_x, optimize=True))
             d = to_x / np.maximum(t_hit, f32(1e-30))[..., None]
-            cos_d = np.einsum("smk,smk->sm", d, np.broadcast_to(axis, shape), optimize=True)
+            cos_d = np.einsum("smk,smk->sm", d, np.broadcast_to(axis, d.shape), optimize=True)
             radiance = power / (4 * np.pi**2 * float(r) ** 2)
             solid = (np.pi * float(r) ** 2) * np.clip(cos_d, 0, None).astype(np.float64) / np.maximum(
                 t_hit.astype(np.float64) ** 2, 1e-300)
         elif r > 0:
-            from .texels import orthonormal_basis
-
             dist_c = np.maximum(dist, r * f32(1.0001))
             sin_max = r / dist_c
             cos_max = np.sqrt(np.clip(1 - sin_max * sin_max, 0, None))
-            t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
-            d = sample_cone(axis, cos_max, u, basis=(t.astype(f32).reshape(axis.shape), b.astype(f32).reshape(axis.shape)))
+            d = sample_cone(axis, cos_max, u, basis=(t, b))
             along = np.einsum("...k,...k->...", d, axis, optimize=True) * dist_c
             t_hit = along - np.sqrt(np.clip(along * along - dist_c * dist_c + r * r, 0, None))
             radiance = power / (4 * np.pi**2 * float(r) ** 2)

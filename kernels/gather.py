@@ -69,20 +69,18 @@ def _argmin_per_group(group, value, groups):
 
 
 def cluster_shading_points(points, normals, count: int, rng, alpha: float | None = None,
-                           iterations: int | None = None, normal_split: float = 0.5):
+                           iterations: int = KMEANS_ITERATIONS, normal_split: float = 0.5):
     """Cluster centres among shading points: (K,) indices into ``points``.
 
     Adaptive seeding: ``count`` seeds spread evenly along the kd-tree order of the points
     (a space-filling order, so each seed owns one compact run of points), plus a second
     seed in runs whose normals spread wider than chord ``normal_split`` (about 29 degrees),
-    so creases get a cluster on each side.  Then ``iterations`` (default KMEANS_ITERATIONS)
-    steps of k-means by the geometric distance with alpha = 1 / cluster spacing, each point
+    so creases get a cluster on each side.  Then ``iterations`` steps of k-means by the geometric distance with alpha = 1 / cluster spacing, each point
     choosing among the centres within 1.25 spacings (a point with none keeps its cluster).
     Centres snap to the member nearest the mean (a real surface point and normal).
     k-means runs on POINTS_PER_CLUSTER random points per cluster, which places centres as
     well as all points would.
     """
-    iterations = KMEANS_ITERATIONS if iterations is None else iterations
     points = np.asarray(points, np.float64)
     normals = np.asarray(normals, np.float64)
     n = len(points)
@@ -162,18 +160,22 @@ class GatherHits:
     distance: np.ndarray
     traced: int
 
+    def _chunks(self):
+        """The hits a chunk of RAYS_PER_CHUNK at a time: (slice, hits, normals, prim)."""
+        for start in range(0, len(self.ray), RAYS_PER_CHUNK):
+            sl = slice(start, start + RAYS_PER_CHUNK)
+            yield sl, self.hits[sl], self.normals[sl], self.prim[sl]
+
     def radiance(self, radiance_at) -> np.ndarray:
         """radiance_at at the hits, (H, 3), a chunk of RAYS_PER_CHUNK hits at a time."""
         out = np.zeros((len(self.ray), 3))
-        for start in range(0, len(self.ray), RAYS_PER_CHUNK):
-            sl = slice(start, start + RAYS_PER_CHUNK)
-            out[sl] = radiance_at(self.hits[sl], self.normals[sl], self.prim[sl])
+        for sl, y, ny, prim in self._chunks():
+            out[sl] = radiance_at(y, ny, prim)
         return out
 
     def readers(self, earlier_at) -> list:
         """earlier_at's readers of the hits, a chunk of RAYS_PER_CHUNK hits each (``read``)."""
-        return [earlier_at(self.hits[sl], self.normals[sl], self.prim[sl])
-                for sl in (slice(start, start + RAYS_PER_CHUNK) for start in range(0, len(self.ray), RAYS_PER_CHUNK))]
+        return [earlier_at(y, ny, prim) for _, y, ny, prim in self._chunks()]
 
     @staticmethod
     def read(readers) -> np.ndarray:
@@ -452,8 +454,6 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
     visibility = []
     value = np.zeros((n, 3))
     covered = np.zeros(n, bool)
-
-
     for level in range(levels + 1):
         if len(todo) == 0 or remaining <= 0:
             break

@@ -184,9 +184,10 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     bounces_from_map = (s["bounce_source"] == "auto" and lightmap_lookup is not None and exact_direct
                         and bounces >= 2 and (emitters_exact or not has_emitters) and not has_sky)
     earlier = {"map": None}  # the texels' bounces so far, for the passes' hits to read
+    reflects = albedo.max(axis=1) > 0
     if bounces_from_map:
         earlier["map"] = lightmap_lookup(np.zeros((n, 3), np.float32), direct=False)
-        bounces_from_map = bool(np.all(earlier["map"].prim_page[albedo.max(axis=1) > 0] >= 0))
+        bounces_from_map = bool(np.all(earlier["map"].prim_page[reflects] >= 0))
     lights_emit = bool(active) and bounces - 1 >= first and not bounces_from_map
     emitters_emit = has_emitters and bounces - 1 >= emitter_first and not bounces_from_map
     sky_emit = has_sky and bounces >= 2
@@ -271,8 +272,6 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             return np.where(ok[:, None], reflect * value, 0.0)
 
         return read
-
-    reflects = albedo.max(axis=1) > 0
 
     def radiance_at(y, ny, prim):
         """Radiance leaving gather hits towards the gather origin: albedo / pi x E(y)."""
