@@ -2,11 +2,17 @@
 
     .venv/bin/python bench/tradeoff.py [--scenes cornell,window,level,level_380k] [--bounces 3] [--reference 4096]
                                        [--reference cornell=16384,window=4096] [--references-only]
+                                       [--repeats 3] [--repeat-seconds 10]
 
 Each scene is laid out once by Zenith (its Lightmap UVs), then baked by Zenith
 at draft, preview and production and by Cycles' Diffuse bake (Direct +
 Indirect, Color off, the same bounce limit, every sample at every texel: no
 adaptive sampling) at 16, 64, 256 and 1024 samples.
+Every timed bake, of either engine, runs again until it has run --repeats times
+or its runs have taken --repeat-seconds in all, and its time is the median of
+its runs: a bake of a second varies by about 25% from run to run on a 2-core
+machine, and the first bake in the process pays one-off costs.  Both engines
+are deterministic for a fixed seed, so every run gives the same image.
 Every result is scored by relative RMSE over texels inside triangles (and over
 the best 98%, raw and net of the reference's noise) against a converged
 reference: Cycles at --reference samples (one count, or one per scene; every
@@ -25,6 +31,7 @@ import hashlib
 import json
 import math
 import os
+import statistics
 import sys
 import time
 
@@ -152,6 +159,17 @@ def material_inputs(objects):
     return values
 
 
+def timed(bake, repeats: int, budget: float):
+    """bake() -> (result, seconds), run until it has run ``repeats`` times or its runs have
+    taken ``budget`` seconds in all: (the result of the run nearest the median, the median
+    seconds, every run's seconds in order)."""
+    runs = []
+    while not runs or (len(runs) < repeats and sum(t for _, t in runs) < budget):
+        runs.append(bake())
+    median = statistics.median(t for _, t in runs)
+    return min(runs, key=lambda run: abs(run[1] - median))[0], median, [t for _, t in runs]
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--scenes", default="cornell,window,level")
@@ -159,6 +177,9 @@ def main():
     p.add_argument("--reference", default="4096", help="samples, or scene=samples,... (others 4096)")
     p.add_argument("--references-only", action="store_true",
                    help="make the missing references (one draft bake each lays out the UVs) and stop")
+    p.add_argument("--repeats", type=int, default=3, help="runs of every timed bake, at most")
+    p.add_argument("--repeat-seconds", type=float, default=10.0,
+                   help="no further runs of a bake once its runs have taken this long")
     args = p.parse_args()
     if "=" in args.reference:
         references = {k: int(v) for k, v in (item.split("=") for item in args.reference.split(","))}
@@ -195,10 +216,14 @@ def main():
         scene.zenith.texel_density = density
         results = {}
         for preset in PRESETS[:1] if args.references_only else PRESETS:
-            job = BakeJob(bpy.context, preset, out, bounces=args.bounces)
-            report = job.run_blocking()
-            page = writeback.read_exr(os.path.join(out, "Scene_lightmap.1001.exr"))[..., :3]
-            results[("zenith", preset)] = (page, report["seconds_total"], report["phase_seconds"])
+            def zenith_bake():  # timed by the bake's own clock: reading the EXR back is not its time
+                report = BakeJob(bpy.context, preset, out, bounces=args.bounces).run_blocking()
+                page = writeback.read_exr(os.path.join(out, "Scene_lightmap.1001.exr"))[..., :3]
+                return (page, report), report["seconds_total"]
+
+            (page, report), seconds, runs = timed(zenith_bake, 1 if args.references_only else args.repeats,
+                                                  args.repeat_seconds)
+            results[("zenith", preset)] = (page, seconds, report["phase_seconds"], runs)
         scene.zenith.show_baked = False
         height, width = page.shape[:2]
         mask = erode(object_texels(objects, "Lightmap", width, height), 1)
@@ -242,12 +267,16 @@ def main():
         scene.cycles.use_adaptive_sampling = False
         scene.cycles.seed = 2  # neither half of the reference's
         for samples in CYCLES_SAMPLES:
-            t = time.perf_counter()
-            image = cycles_diffuse_bake(objects, "Lightmap", width, height, samples, direct_only=False,
-                                        bounces=args.bounces)[..., :3]
-            results[("cycles", samples)] = (image, time.perf_counter() - t, {})
+            def cycles_bake():
+                t = time.perf_counter()
+                image = cycles_diffuse_bake(objects, "Lightmap", width, height, samples, direct_only=False,
+                                            bounces=args.bounces)[..., :3]
+                return image, time.perf_counter() - t
+
+            image, seconds, runs = timed(cycles_bake, args.repeats, args.repeat_seconds)
+            results[("cycles", samples)] = (image, seconds, {}, runs)
         b = reference[mask]
-        for (engine, setting), (image, seconds, phases) in results.items():
+        for (engine, setting), (image, seconds, phases, runs) in results.items():
             a = image[mask]
             rel = float(np.sqrt(np.mean((a - b) ** 2)) / b.mean())
             # Both average a texel over its footprint, but Zenith moves a texel that straddles
@@ -265,8 +294,8 @@ def main():
             rows.append(dict(scene=name, engine=engine, setting=setting, seconds=seconds, rel_rmse=rel,
                              rel_rmse_98=rel98, reference_noise_98=noise98, rel_rmse_98_net=net98,
                              reference_samples=reference_samples, texels=int(mask.sum()),
-                             triangles=triangle_count, phases=phases))
-            print(f"{name:8s} {engine:6s} {str(setting):10s} {seconds:8.2f} s  rel RMSE {rel:.4f}  "
+                             triangles=triangle_count, phases=phases, runs=runs))
+            print(f"{name:8s} {engine:6s} {str(setting):10s} {seconds:8.2f} s (median of {len(runs)})  rel RMSE {rel:.4f}  "
                   f"best 98% {rel98:.4f}  net of the reference's noise {net98:.4f}", flush=True)
         for r in rows:
             if r["scene"] == name:
