@@ -53,14 +53,15 @@ from .scene import BOUNCE_SOURCES, BakeError, BakeSettings
 PRESETS = {
     # bench/indirect_kernels.py (kernels only, so photons: no lightmap to read), 4 bounces, 2
     # cores: seconds and RMS error against the closed forms for 41k texels in a sphere (point
-    # light) / 58k texels in an emissive room: draft 1.2 s 0.44% / 1.3 s 1.1%; preview 2.3 s
-    # 0.29% / 2.8 s 0.75%; production 5.4 s 0.20% / 5.7 s 0.81%.  The 2009 talk's size (253k
+    # light) / 58k texels in an emissive room: draft 1.0 s 0.44% / 1.2 s 1.29%; preview 2.3 s
+    # 0.31% / 2.6 s 1.00%; production 4.7 s 0.21% / 5.3 s 0.80% (the presets share one random
+    # stream: preview's room reads 0.75-1.00% as draft before it changes).  The 2009 talk's size (253k
     # triangles, 12 lights, 700k photons, 500k texels) bakes at preview in 34.5 s and 1.60 GB
     # peak (--scale).  Photon counts and cut thresholds apply where the bounces come from
     # photons (bounce_source "photons", or a reflector without a lightmap); gather hits trace
     # one shadow ray per light where they cannot read the lightmap (two at production took
     # +0.4-1.4 s on the tradeoff bench's scenes for the same error).
-    "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, texels_per_cluster=24,
+    "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, texels_per_cluster=16,
                   max_clusters=2000, gather_rays=128, accuracy=0.4, refine_levels=1, direct_at_hits="exact",
                   shadow_samples=1),
     "preview": dict(photons=300_000, photons_per_estimate=100, cut_threshold=0.2, texels_per_cluster=12,
@@ -87,7 +88,11 @@ PRESETS = {
 # from 0.030 to 0.021 (three seeds, 0.33 -> 0.40 s); preview's 20 texels per cluster and 3000
 # clusters at most -> 12 and 4000 took them from 0.0253 to 0.0212, 0.0278 to 0.0243, 0.0103
 # to 0.0095 and 0.0176 to 0.0158 for 0-20% more time.  Production at 4 texels per cluster or
-# 384 rays: mixed (the window room worse, the rest 4-9% better for 14-50% more time).
+# 384 rays: mixed (the window room worse, the rest 4-9% better for 14-50% more time).  Draft
+# 24 -> 16 texels per cluster (interleaved, two seeds): the Cornell box 0.0207 at 0.35 s ->
+# 0.0175 at 0.45 s, the window room 0.0122 -> 0.0112, the demo level 0.0295 -> 0.0288,
+# level_380k 0.0332 -> 0.0322 in the same time; the emissive room's closed form (a uniform
+# field, where coarser records average more rays) 1.06% -> 1.29%.
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
 CUT_AT_TEXELS = True  # hits read the cut at the texels where texels are fewer than the first gather rays
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256,
