@@ -68,7 +68,7 @@ PRESETS = {
                     max_clusters=4000, gather_rays=160, accuracy=0.3, refine_levels=2, direct_at_hits="exact",
                     shadow_samples=1),
     "production": dict(photons=500_000, photons_per_estimate=150, cut_threshold=0.1, texels_per_cluster=6,
-                       max_clusters=8000, gather_rays=256, accuracy=0.25, refine_levels=2, direct_at_hits="exact",
+                       max_clusters=8000, gather_rays=256, accuracy=0.25, refine_levels=1, direct_at_hits="exact",
                        shadow_samples=1),
 }
 # Clusters scale with the texels (the surface baked): a fixed count had gathered at every
@@ -92,7 +92,10 @@ PRESETS = {
 # 24 -> 16 texels per cluster (interleaved, two seeds): the Cornell box 0.0207 at 0.35 s ->
 # 0.0175 at 0.45 s, the window room 0.0122 -> 0.0112, the demo level 0.0295 -> 0.0288,
 # level_380k 0.0332 -> 0.0322 in the same time; the emissive room's closed form (a uniform
-# field, where coarser records average more rays) 1.06% -> 1.29%.
+# field, where coarser records average more rays) 1.06% -> 1.29%.  Production's second
+# refinement level -> one (two seeds): the same error within 0.0001 on the four tradeoff scenes
+# in 5-11% less time (Cornell 1.27 -> 1.15 s, window 2.65 -> 2.35 s, demo level 7.1 -> 6.5 s,
+# level_380k 10.05 -> 9.6 s); at preview it bought 0-0.0005 for 3-6% of the time and stays.
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
 CUT_AT_TEXELS = True  # hits read the cut at the texels where texels are fewer than the first gather rays
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256,
