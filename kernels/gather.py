@@ -25,6 +25,7 @@ import numpy as np
 from .cut import KdTree, covered_area
 from .photons import cosine_fans
 from .raytrace import run_chunks
+from .texels import orthonormal_basis
 
 R2 = np.array([0.7548776662466927, 0.5698402909980532])  # Roberts' R2 sequence, as direct.py
 RAYS_PER_CHUNK = 1 << 18
@@ -37,6 +38,12 @@ POINTS_PER_CLUSTER = 16  # k-means runs on this many texels per cluster, drawn a
 # room's production bake (interleaved runs: 3.6-3.7, 3.9-4.0, 4.0-4.3 s for 1, 2, 3 steps).
 # None at all raises Cornell to 0.0204 and the level to 0.0223.
 KMEANS_ITERATIONS = 1
+# Blend's plane fit: its ridge over the records' spread.  Tradeoff scenes, one seed, the
+# weighted mean -> 0.3: draft Cornell 0.0169 -> 0.0156, window 0.0113 -> 0.0105, demo level
+# 0.0285 -> 0.0250, level_380k 0.0324 -> 0.0287; production 0.0115 -> 0.0105, 0.0080 ->
+# 0.0079, 0.0169 -> 0.0151, 0.0209 -> 0.0196, in the same time.  Cornell draft / preview at
+# 0.1: 0.0159 / -, 1.0: 0.0153 / 0.0132, 0.3: 0.0156 / 0.0126.
+RIDGE = 0.3
 
 
 def surface_area(tree: KdTree) -> float:
@@ -298,6 +305,14 @@ class Blend:
     validity, as in Tabellion & Lamorlette 2004).  A record counts only where the segment
     from the texel to it is free; both ends are lifted by a tenth of their distance so
     convex surfaces do not block their own records.
+
+    The texel takes the value at its own position of the plane fitted to its records by
+    these weights in its tangent plane (local linear regression, Cleveland 1979), not their
+    weighted mean: the mean is biased by the gradient wherever the records lie to one side
+    (along a wall's foot, at the edge of a refined patch), which Ward & Heckbert 1992 fix
+    with a gradient stored at each record; here the neighbours give it.  A ridge of
+    RIDGE x the records' spread keeps two records or a line of them from tilting the plane
+    across, and the value stays within the records' own range (per channel).
     """
 
     def __init__(self, tracer, tree: KdTree, points, normals, geometric_normals, accuracy: float,
@@ -312,6 +327,18 @@ class Blend:
         self.low = np.full(n, np.inf)
         self.noise = np.zeros(n)
         self.visibility_rays = 0
+        self.tangents = orthonormal_basis(normals)
+        self._clear_plane()
+
+    def _clear_plane(self):
+        """The plane fit's sums: w u, w v, w u^2, w u v, w v^2 (N, 5) over the records at
+        tangent-plane offsets (u, v) from the texel; w u value, w v value (N, 2, 3); the
+        records' value range per channel (N, 3) each."""
+        n = len(self.points)
+        self.moments = np.zeros((n, 5))
+        self.first = np.zeros((n, 2, 3))
+        self.high3 = np.full((n, 3), -np.inf)
+        self.low3 = np.full((n, 3), np.inf)
 
     def add(self, records: Records, keep_pairs: bool = False):
         """Blend ``records`` into every texel within their validity; with ``keep_pairs``, returns the
@@ -364,6 +391,18 @@ class Blend:
         np.maximum.at(self.high, texel, scalar_value[r])
         np.minimum.at(self.low, texel, scalar_value[r])
         np.maximum.at(self.noise, texel, records.noise[r])
+        d = records.position[r] - self.points[texel]
+        u = np.einsum("ij,ij->i", d, np.take(self.tangents[0], texel, axis=0), optimize=True)
+        v = np.einsum("ij,ij->i", d, np.take(self.tangents[1], texel, axis=0), optimize=True)
+        wu, wv = w * u, w * v
+        for j, m in enumerate((wu, wv, wu * u, wu * v, wv * v)):
+            self.moments[:, j] += np.bincount(texel, m, minlength=n)
+        for c in range(3):
+            value = records.value[r, c]
+            self.first[:, 0, c] += np.bincount(texel, wu * value, minlength=n)
+            self.first[:, 1, c] += np.bincount(texel, wv * value, minlength=n)
+            np.maximum.at(self.high3[:, c], texel, value)
+            np.minimum.at(self.low3[:, c], texel, value)
 
     def reblend(self, pairs, records: Records):
         """The blend of only ``records`` over the pairs an earlier ``add`` of records at the same
@@ -371,6 +410,7 @@ class Blend:
         n = len(self.points)
         self.weight, self.sum = np.zeros(n), np.zeros((n, 3))
         self.high, self.low, self.noise = np.full(n, -np.inf), np.full(n, np.inf), np.zeros(n)
+        self._clear_plane()
         self._accumulate(*pairs, records)
 
     def result(self, tolerance: float):
@@ -378,10 +418,34 @@ class Blend:
         reaching a texel exceeds ``tolerance`` x their mean plus three times their noise."""
         covered = self.weight > 0
         value = self.sum / np.maximum(self.weight, 1e-300)[:, None]
+        i = np.flatnonzero(covered)
+        value[i] = self._plane(i, value[i])
         mean = value.mean(axis=1)
         spread = np.where(covered, self.high - self.low, 0.0)
         disagree = covered & (spread > tolerance * np.abs(mean) + 3.0 * np.sqrt(2.0) * self.noise)
         return value, covered, disagree
+
+    def _plane(self, i, mean):
+        """The fitted planes' values at texels i (their records' weighted mean is ``mean``)."""
+        s0 = self.weight[i]
+        su, sv, suu, suv, svv = (self.moments[i] / s0[:, None]).T
+        cuu = np.maximum(suu - su * su, 0.0)
+        cvv = np.maximum(svv - sv * sv, 0.0)
+        cuv = suv - su * sv
+        # The ridge: RIDGE x the spread, and a millionth of the records' mean square offset so
+        # that one record (no spread) gives its value and not its rounding.
+        ridge = RIDGE * 0.5 * (cuu + cvv) + 1e-6 * (suu + svv)
+        a, b = cuu + ridge, cvv + ridge
+        det = a * b - cuv * cuv
+        first = self.first[i] / s0[:, None, None]
+        cu = first[:, 0] - su[:, None] * mean
+        cv = first[:, 1] - sv[:, None] * mean
+        # det is 0 only where every record sits on the texel: no tilt then.
+        inverse = np.divide(1.0, det, out=np.zeros_like(det), where=det > 0)[:, None]
+        gu = (b[:, None] * cu - cuv[:, None] * cv) * inverse
+        gv = (a[:, None] * cv - cuv[:, None] * cu) * inverse
+        value = mean - gu * su[:, None] - gv * sv[:, None]
+        return np.clip(value, self.low3[i], self.high3[i])
 
 
 def _pairs(kept):

@@ -441,6 +441,41 @@ def test_interpolation_never_crosses_a_wall():
     assert value[lit].min() > 0.5
 
 
+def test_plane_fit_removes_much_of_the_blend_bias_beside_a_glowing_wall(monkeypatch):
+    """A floor 2 m square, 0.25 m from a glowing wall 2 m wide and 1 m high along one edge:
+    each texel's E / pi is Le x the wall's projected solid angle / pi (Lambert's edge sum,
+    which test_direct checks against Howell's form factors), and it falls 20-fold across the
+    floor.  At 100 clusters of 4,096 rays, the blend's error is its interpolation (16,384 rays
+    change it by 0.1%).  The records' weighted mean is biased wherever they lie to one side
+    of a texel: RMS error 9.1% of the mean E here (seeds 4 and 5); the plane through them
+    takes it to 5.6% (2.5% -> 1.1% beyond 0.25 m of the floor's near edge)."""
+    wall = np.array([[0.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 2.0, 1.0], [0.0, 0.0, 1.0]])
+    floor = np.array([[0.25, 0.0, 0.0], [2.25, 0.0, 0.0], [2.25, 2.0, 0.0], [0.25, 2.0, 0.0]])
+    tracer = Tracer(np.concatenate([wall, floor]), np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]]))
+    g = (np.arange(40) + 0.5) / 40 * 2.0
+    x, y = np.meshgrid(g + 0.25, g, indexing="ij")
+    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    le = 3.0
+    expected = le * direct.projected_solid_angle(points, normals, wall[None])[:, 0] / np.pi
+
+    def radiance_at(y, ny, prim):
+        return np.where(prim[:, None] < 2, le, 0.0) * np.ones((1, 3))
+
+    def error():
+        value, _ = gather.irradiance_cache(tracer, points, normals, normals, radiance_at, np.random.default_rng(4),
+                                           clusters=100, rays=4096, accuracy=0.5, levels=0)
+        assert np.isfinite(value).all() and value.min() >= 0.0
+        assert np.allclose(value, value[:, :1])
+        return float(np.sqrt(np.mean((value[:, 0] - expected) ** 2)) / expected.mean())
+
+    fitted = error()
+    monkeypatch.setattr(gather, "RIDGE", 1e12)  # no tilt: the records' weighted mean
+    mean = error()
+    assert mean > 0.07
+    assert fitted < 0.7 * mean
+
+
 def test_floor_under_a_closed_box_stays_dark():
     """A lidded box without a bottom stands on the lit floor of a room (the Cornell box's
     blocks): no light reaches the floor under it or its inner faces.  Photon estimates and cut
