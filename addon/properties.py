@@ -15,12 +15,12 @@ from ..kernels import skylight as sky_model
 # in the preset menu's tooltips.
 PRESETS = (
     ("draft", "Draft", "32 shadow and 64 emissive rays, a sun shadow map where it costs less than rays, "
-     "128 gather rays, 100k photons where the bounces need them. Measured: demo level 2.9 s at 3.0% error, "
-     "Cornell box 0.49 s at 2.1%"),
+     "128 gather rays, 100k photons where the bounces need them. Measured: demo level 1.9-3.2 s at 2.5% error, "
+     "Cornell box 0.32-0.61 s at 1.6%"),
     ("preview", "Preview", "64 shadow and 128 emissive rays, 160 gather rays, 300k photons where the bounces "
-     "need them. Measured: demo level 4.7 s at 2.2% error, Cornell box 0.83 s at 1.5%"),
+     "need them. Measured: demo level 3.1-4.7 s at 1.9% error, Cornell box 0.46-0.81 s at 1.3%"),
     ("production", "Production", "96 shadow and 192 emissive rays, 256 gather rays, 500k photons where the "
-     "bounces need them. Measured: demo level 7.6 s at 1.7% error, Cornell box 1.4 s at 1.1%"),
+     "bounces need them. Measured: demo level 4.5-7.4 s at 1.6% error, Cornell box 0.76-1.38 s at 1.1%"),
 )
 
 

@@ -295,8 +295,8 @@ def main():
                              rel_rmse_98=rel98, reference_noise_98=noise98, rel_rmse_98_net=net98,
                              reference_samples=reference_samples, texels=int(mask.sum()),
                              triangles=triangle_count, phases=phases, runs=runs))
-            print(f"{name:8s} {engine:6s} {str(setting):10s} {seconds:8.2f} s (median of {len(runs)})  rel RMSE {rel:.4f}  "
-                  f"best 98% {rel98:.4f}  net of the reference's noise {net98:.4f}", flush=True)
+            print(f"{name:8s} {engine:6s} {str(setting):10s} {seconds:8.2f} s (median of {len(runs)})  "
+                  f"rel RMSE {rel:.4f}  best 98% {rel98:.4f}  net of the reference's noise {net98:.4f}", flush=True)
         for r in rows:
             if r["scene"] == name:
                 r["reference_noise"] = reference_noise

@@ -53,11 +53,11 @@ from .scene import BOUNCE_SOURCES, BakeError, BakeSettings
 PRESETS = {
     # bench/indirect_kernels.py (kernels only, so photons: no lightmap to read), 4 bounces, 2
     # cores: seconds and RMS error against the closed forms for 41k texels in a sphere (point
-    # light) / 58k texels in an emissive room: draft 1.0 s 0.44% / 1.2 s 1.29%; preview 2.3 s
-    # 0.31% / 2.6 s 1.00%; production 4.7 s 0.21% / 5.3 s 0.80% (the presets share one random
-    # stream: preview's room reads 0.75-1.00% as draft before it changes).  The 2009 talk's size (253k
-    # triangles, 12 lights, 700k photons, 500k texels) bakes at preview in 34.5 s and 1.60 GB
-    # peak (--scale).  Photon counts and cut thresholds apply where the bounces come from
+    # light) / 58k texels in an emissive room: draft 0.76 s 0.43% / 0.91 s 1.39%; preview 1.6 s
+    # 0.30% / 1.8 s 1.04%; production 3.4 s 0.21% / 3.9 s 0.82% (the presets share one random
+    # stream: preview's room reads 0.75-1.00% as draft before it changes).  The 2009 talk's
+    # size (253k triangles, 12 lights, 700k photons, 500k texels) bakes at preview in 22.5 s
+    # and 1.64 GB peak (--scale).  Photon counts and cut thresholds apply where the bounces come from
     # photons (bounce_source "photons", or a reflector without a lightmap); gather hits trace
     # one shadow ray per light where they cannot read the lightmap (two at production took
     # +0.4-1.4 s on the tradeoff bench's scenes for the same error).

@@ -47,7 +47,8 @@ def test_sphere_bounces_from_lightmap_passes_are_rho_to_the_k_of_the_direct_flux
     """Inside a sphere every form factor is dA / A, so bounce k adds rho^k of the direct light's
     area mean at every texel: with N = 3 bounces, E / pi = (rho + rho^2 + rho^3) x mean direct.
     The lightmap passes trace no photon; the photon map gives the same.  Measured: mean within
-    0.13% (passes) and 0.01% (photons), texels within 3.9% and 4.1%; asserted 1% and 10%."""
+    0.13% (passes) and 0.01% (photons), texels within 3.9% and 4.6% (with the plane-fitted
+    blend, 2c881b7); asserted 1% and 10%."""
     sphere = inside_out_sphere()
     point_light((0.6, -0.4, 0.5))
     empty_scene.zenith.texel_density = 8.0
