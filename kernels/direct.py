@@ -45,6 +45,7 @@ ADAPTIVE_ERROR = 0.01
 # horizon clips it), about as much as 3-8 shadow rays.  Cornell box, preview's 128 emissive
 # rays: direct error against Cycles' Direct bake 0.0114 -> 0.0056 (best 98%) in 0.41 -> 0.21 s.
 NEAR_FIELD = 4.0
+PICK_FLOOR = 0.1  # direct_light's pick_lights: the least chance a light is traced at a point
 ANALYTIC_RAYS = 8
 # Up to RANKED_TRIANGLES emissive triangles each take the R2 points in their own order (the
 # k-th sample on a triangle takes point k), so each is stratified alone, where every other
@@ -346,7 +347,8 @@ class EmitterSet:
 
 
 def direct_light(tracer, points, normals, geometric_normals, lights, emitters, settings, rng,
-                 progress=None, cancelled=None, sun_visibility=None, footprint=None) -> np.ndarray:
+                 progress=None, cancelled=None, sun_visibility=None, footprint=None,
+                 pick_lights=None) -> np.ndarray:
     """E / pi at each texel from every light and emissive triangle: (N, 3) float32.
 
     points: (N, 3) world, metres.  normals: (N, 3) unit shading normals.
@@ -358,6 +360,10 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
     texel's footprint (the same rays per texel), so a texel holds the mean over its
     footprint as Cycles' bake does; a hard light's one ray, and every ray without a
     footprint, starts at ``points``.
+    pick_lights: None, or about how many of the lights each point traces where lights take
+    fewer than ADAPTIVE_FROM samples (gather hits): each light is traced at a point with
+    probability p = K x its share of a cheap unshadowed estimate (_light_share), at least
+    PICK_FLOOR, and weighted 1 / p, so the sum stays unbiased (Shirley, Wang & Zimmerman 1996).
 
     Texels are cut into chunks that run on every core at once (numpy and
     embreex both release the GIL); inside a chunk all samples of one light go
@@ -417,6 +423,15 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
             v = np.mod(rotation[None] + at_steps[:, None, :], np.float32(1.0))
             return footprint.sample(np.arange(sl.start, sl.stop)[index], points, v)
 
+        chance = None
+        if pick_lights is not None:
+            picked = [light for light, samples in jobs
+                      if light is not emitters and id(light) not in sun_visibility and samples < ADAPTIVE_FROM]
+            if len(picked) > pick_lights:
+                share = np.stack([_light_share(light, origin, nrm) for light in picked])
+                share /= np.maximum(share.sum(axis=0), 1e-300)
+                chance = {id(light): np.clip(pick_lights * share[j], PICK_FLOOR, 1.0)
+                          for j, light in enumerate(picked)}
         for light, samples in jobs:
             if id(light) in sun_visibility:
                 to_sun = -np.asarray(light.direction, np.float64)
@@ -427,7 +442,13 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
                 index = slice(None)
             else:
                 # Only texels the light can reach are sampled: the rest would be all inactive rays.
-                reach = np.nonzero(may_reach(light, origin, nrm, slack))[0]
+                reach = may_reach(light, origin, nrm, slack)
+                weight = None
+                if chance is not None and id(light) in chance:
+                    p_light = chance[id(light)]
+                    reach &= local_rng.random(m) < p_light
+                    weight = 1.0 / p_light
+                reach = np.nonzero(reach)[0]
                 if not len(reach):
                     continue
                 index = slice(None) if len(reach) == m else reach
@@ -475,7 +496,10 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
                     value[more] = (first * value[more] + (samples - first) * rest) / samples
                 total[local] += value
                 continue
-            total[local] += batch(positions(index, count, samples), None, 0, samples)
+            value = batch(positions(index, count, samples), None, 0, samples)
+            if light is not emitters and weight is not None:
+                value = value * weight[local][:, None]
+            total[local] += value
         result[sl] = (total * INV_PI).astype(np.float32)
         with lock:
             done[0] += m * sum(s for _, s in jobs)
@@ -486,6 +510,23 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
     if stop[0]:
         return None
     return result
+
+
+def _light_share(light: LightSnapshot, origin: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+    """(m,) a cheap unshadowed irradiance of ``light`` at each point, W/m^2, for picking lights:
+    the light as a point of its power (an area light one-sided, a spot without its cone)."""
+    power = float(np.mean(light.power))
+    if light.kind == "SUN":
+        return power * np.maximum(nrm @ -np.asarray(light.direction, np.float64), 0.01)
+    to_light = np.asarray(light.position, np.float64)[None] - origin
+    d2 = np.einsum("mk,mk->m", to_light, to_light, optimize=True)
+    cos = np.einsum("mk,mk->m", nrm, to_light, optimize=True) / np.sqrt(np.maximum(d2, 1e-300))
+    if light.kind == "AREA":
+        area = light.size_u * light.size_v
+        facing = -(to_light @ np.asarray(light.direction, np.float64)) / np.sqrt(np.maximum(d2, 1e-300))
+        facing = np.maximum(facing, 0.01)
+        return power / np.pi * np.maximum(cos, 0.01) * facing / np.maximum(d2, area)
+    return power / (4 * np.pi) * np.maximum(cos, 0.01) / np.maximum(d2, light.radius ** 2 + 1e-12)
 
 
 def may_reach(light: LightSnapshot, origin: np.ndarray, nrm: np.ndarray, slack=None) -> np.ndarray:

@@ -96,6 +96,12 @@ PRESETS = {
 # refinement level -> one (two seeds): the same error within 0.0001 on the four tradeoff scenes
 # in 5-11% less time (Cornell 1.27 -> 1.15 s, window 2.65 -> 2.35 s, demo level 7.1 -> 6.5 s,
 # level_380k 10.05 -> 9.6 s); at preview it bought 0-0.0005 for 3-6% of the time and stays.
+# About how many lights a gather hit that cannot read the lightmap traces where the scene has
+# more (direct_light's pick_lights; None: every light).  Interleaved, two seeds, the demo level
+# (9 lights) every light -> 3: production 4.59 -> 4.04 s, preview 3.19 -> 3.00 s, draft 1.87 ->
+# 1.84 s, level_380k production 6.55 -> 5.98 s, each at the same error within 0.0001 (2: the
+# same times, 0.0001-0.0002 more error at preview and production).
+HIT_LIGHTS = 3.0
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
 CUT_AT_TEXELS = True  # hits read the cut at the texels where texels are fewer than the first gather rays
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256,
@@ -316,7 +322,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             if len(at[0]):
                 e[traced] += np.pi * direct.direct_light(
                     tracer, at[0], at[1], at[1], active if exact_direct else [],
-                    emitters if emitters_exact else None, hit_settings, rng)
+                    emitters if emitters_exact else None, hit_settings, rng, pick_lights=HIT_LIGHTS)
             stats["direct rays at hits"] += tracer.ray_count - rays_before
             seconds["direct at gather hits"] += time.perf_counter() - clock
         inside["seconds"] += time.perf_counter() - start

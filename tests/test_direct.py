@@ -378,3 +378,41 @@ def test_light_half_hidden_by_a_ledge_reads_the_closed_form_of_its_visible_half(
     for lights, emitter_set in (([light], None), ([], emitters)):
         value = bake_points(lights, [[0, 0, 0]], [UP], tracer=tracer, samples=1024, emitters=emitter_set)[0, 0]
         assert value == pytest.approx(expected, rel=0.01)
+
+
+def test_gather_hits_that_pick_their_lights_keep_the_mean_with_a_third_of_the_rays():
+    """Eight hard point lights (3-100 W) over a floor, a wall hiding four of them from each half.
+    A gather hit with pick_lights=3 traces each light with chance 3 x its share of a cheap
+    unshadowed estimate (at least direct.PICK_FLOOR) and weights it 1 / chance.  Hard lights
+    take one exact ray each, so tracing every light gives the exact sum; over 400 draws the
+    picked mean keeps it (measured over 200: 0.06% over the floor, every point within 5.6%,
+    one draw 28% RMS) with 34% of the rays."""
+    wall = np.array([[2.0, -1.0, 0.0], [2.0, 5.0, 0.0], [2.0, 5.0, 3.0], [2.0, -1.0, 3.0]])
+    tracer = Tracer(wall, np.array([[0, 1, 2], [0, 2, 3]]))
+    g = (np.arange(12) + 0.5) / 12 * 4.0
+    x, y = np.meshgrid(g, g, indexing="ij")
+    points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    normals = np.tile(UP, (len(points), 1))
+    placed = [(0.5, 0.5, 1.5, 100.0), (1.0, 3.0, 2.0, 30.0), (0.3, 2.0, 1.0, 10.0), (1.5, 1.0, 2.5, 3.0),
+              (3.5, 0.5, 1.5, 100.0), (3.0, 3.0, 2.0, 30.0), (3.7, 2.0, 1.0, 10.0), (2.5, 1.0, 2.5, 3.0)]
+    lights = [LightSnapshot(f"p{i}", "POINT", np.full(3, power), position=np.array([px, py, pz]))
+              for i, (px, py, pz, power) in enumerate(placed)]
+    settings = BakeSettings(shadow_samples=1)
+    before = tracer.ray_count
+    every = direct.direct_light(tracer, points, normals, normals, lights, None, settings,
+                                np.random.default_rng(0))[:, 0].astype(np.float64)
+    every_rays = tracer.ray_count - before
+    before = tracer.ray_count
+    draws = np.stack([direct.direct_light(tracer, points, normals, normals, lights, None, settings,
+                                          np.random.default_rng(seed), pick_lights=3)[:, 0]
+                      for seed in range(400)]).astype(np.float64)
+    picked_rays = (tracer.ray_count - before) / len(draws)
+    assert np.isfinite(draws).all() and draws.min() >= 0.0
+    # The wall matters: it hides 8.5-46% of every point's light.
+    open_sky = direct.direct_light(far_away_triangle(), points, normals, normals, lights, None, settings,
+                                   np.random.default_rng(0))[:, 0].astype(np.float64)
+    assert every.min() > 0 and (every < 0.95 * open_sky).all()
+    mean = draws.mean(axis=0)
+    assert mean.sum() == pytest.approx(every.sum(), rel=0.01)
+    np.testing.assert_allclose(mean, every, rtol=0.08)
+    assert picked_rays < 0.45 * every_rays
