@@ -20,7 +20,7 @@ PRESETS = (
     ("preview", "Preview", "64 shadow and 128 emissive rays, 160 gather rays, 300k photons where the bounces "
      "need them. Measured: demo level 3.1-4.7 s at 1.9% error, Cornell box 0.46-0.81 s at 1.3%"),
     ("production", "Production", "96 shadow and 192 emissive rays, 256 gather rays, 500k photons where the "
-     "bounces need them. Measured: demo level 4.5-7.4 s at 1.6% error, Cornell box 0.76-1.38 s at 1.1%"),
+     "bounces need them. Measured: demo level 4.4-7.4 s at 1.5% error, Cornell box 0.73-1.38 s at 1.1%"),
 )
 
 
