@@ -270,7 +270,9 @@ class ZenithSceneSettings(Properties):
                                  "accepts per node; 0 is the full photon estimate", default=0.2, min=0.0,
                                  max=10.0)
     texels_per_cluster: IntProperty(name="Texels per Cluster", description="Texels per shading-point "
-                                    "cluster of the final gather (fewer: more gathers, finer indirect light)",
+                                    "cluster seed of the final gather (fewer: more gathers, finer indirect "
+                                    "light); a crease or a thin wall's two faces add a second seed, so bench "
+                                    "scenes gather at 1.3-2x the seeds",
                                     default=12, min=1, soft_max=10_000)
     gather_rays: IntProperty(name="Gather Rays", description="Cosine-distributed rays per gather", default=160,
                              min=1, soft_max=4096)

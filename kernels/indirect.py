@@ -77,7 +77,10 @@ PRESETS = {
 # from 0.073 to 0.052 for +0.1 s, preview 1500 -> 3000 from 0.037 to 0.030 (bench/tradeoff.py
 # scenes, 3 bounces).  max_clusters bounds a large level's gather: the talk's 500k texels
 # at preview, 16 texels per cluster and no bound, gathered at 54k clusters in 174 s and 8.0 GB
-# (bench/indirect_kernels.py --scale).  ``clusters`` (a count) overrides both.  With the
+# (bench/indirect_kernels.py --scale).  ``clusters`` (a count) overrides both.  Both count
+# seeds: cluster_shading_points adds one where a run spans a crease or both faces of a thin
+# wall, so the first level gathers at 1.3-2x them (production: Cornell 1738 for 1292, the
+# window room 8045 for 4200, the demo level 14394 for 7632), as in every figure here.  With the
 # lightmap passes, preview's 16 texels per cluster and 128 rays -> 20 and 160 (the same rays)
 # took the window room from 0.0104-0.0106 at 2.0-2.6 s to 0.0095-0.0101 at 1.7-2.0 s (two
 # seeds); the demo level and level_380k kept their error in the same or less time, the
