@@ -438,12 +438,12 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
                 cos_r = np.clip(nrm @ to_sun, 0, None) * sun_visibility[id(light)][sl]
                 total += cos_r[:, None] * np.asarray(light.power, np.float64)[None]
                 continue
+            weight = None  # 1 / the chance a picked light is traced at each point
             if light is emitters:
                 index = slice(None)
             else:
                 # Only texels the light can reach are sampled: the rest would be all inactive rays.
                 reach = may_reach(light, origin, nrm, slack)
-                weight = None
                 if chance is not None and id(light) in chance:
                     p_light = chance[id(light)]
                     reach &= local_rng.random(m) < p_light
@@ -497,7 +497,7 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
                 total[local] += value
                 continue
             value = batch(positions(index, count, samples), None, 0, samples)
-            if light is not emitters and weight is not None:
+            if weight is not None:
                 value = value * weight[local][:, None]
             total[local] += value
         result[sl] = (total * INV_PI).astype(np.float32)

@@ -82,8 +82,9 @@ def cluster_shading_points(points, normals, count: int, rng, alpha: float | None
     Adaptive seeding: ``count`` seeds spread evenly along the kd-tree order of the points
     (a space-filling order, so each seed owns one compact run of points), plus a second
     seed in runs whose normals spread wider than chord ``normal_split`` (about 29 degrees),
-    so creases get a cluster on each side.  Then ``iterations`` steps of k-means by the geometric distance with alpha = 1 / cluster spacing, each point
-    choosing among the centres within 1.25 spacings (a point with none keeps its cluster).
+    so creases get a cluster on each side.  Then ``iterations`` steps of k-means by the
+    geometric distance with alpha = 1 / cluster spacing, each point choosing among the
+    centres within 1.25 spacings (a point with none keeps its cluster).
     Centres snap to the member nearest the mean (a real surface point and normal).
     k-means runs on POINTS_PER_CLUSTER random points per cluster, which places centres as
     well as all points would.
@@ -229,11 +230,12 @@ def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> 
         up = np.flatnonzero(np.matmul(d, geo[sl][:, :, None].astype(np.float32))[..., 0].ravel() > 0)
         d = d.reshape(-1, 3)[up]
         owner = up // rays
-        t, prim = tracer.intersect(origins[sl][owner], d, serial=True)
+        origin = origins[sl][owner]
+        t, prim = tracer.intersect(origin, d, serial=True)
         hit = prim >= 0
         ray_index, owner, d = up[hit], owner[hit], d[hit]
         t, prim = t[hit].astype(np.float64), prim[hit]
-        y = origins[sl][owner].astype(np.float64) + d.astype(np.float64) * t[:, None]
+        y = origin[hit].astype(np.float64) + d.astype(np.float64) * t[:, None]
         ny = np.take(tracer.face_normals, prim, axis=0).astype(np.float64)
         ny *= np.where(np.einsum("ij,ij->i", ny, d, optimize=True) > 0, -1.0, 1.0)[:, None]
         parts[j] = (ray_index + sl.start * rays, y, ny, prim, len(up))
@@ -385,8 +387,6 @@ class Blend:
     def _accumulate(self, r, texel, w, records: Records):
         n = len(self.points)
         self.weight += np.bincount(texel, w, minlength=n)
-        for c in range(3):
-            self.sum[:, c] += np.bincount(texel, w * records.value[r, c], minlength=n)
         scalar_value = records.value.mean(axis=1)
         np.maximum.at(self.high, texel, scalar_value[r])
         np.minimum.at(self.low, texel, scalar_value[r])
@@ -399,6 +399,7 @@ class Blend:
             self.moments[:, j] += np.bincount(texel, m, minlength=n)
         for c in range(3):
             value = records.value[r, c]
+            self.sum[:, c] += np.bincount(texel, w * value, minlength=n)
             self.first[:, 0, c] += np.bincount(texel, wu * value, minlength=n)
             self.first[:, 1, c] += np.bincount(texel, wv * value, minlength=n)
             np.maximum.at(self.high3[:, c], texel, value)
