@@ -363,6 +363,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         b = cover.bary.astype(np.float64)
         tri = cover.triangle
         points = np.einsum("nk,nkc->nc", b, world[tri], optimize=True)
+        inner = np.einsum("nk,nkc->nc", texels.covered_centroids(uv_page, cover), world[tri], optimize=True)
         normals = np.einsum("nk,nkc->nc", b, corner_normals[tri], optimize=True)
         face = np.cross(world[tri, 1] - world[tri, 0], world[tri, 2] - world[tri, 0])
         face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), 1e-300)
@@ -370,10 +371,11 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-300), face)
         geo = face * np.where(np.einsum("ij,ij->i", face, normals, optimize=True) < 0, -1.0, 1.0)[:, None]
         size = texels.texel_world_size(uv_page, world)[tri]
+        points, pulled = texels.reach_from_inside(tracer, points, inner, geo)
         points, valid, moved, clear = texels.fix_leaks(tracer, points, normals, geo, size, rng)
         # Direct light averages over a texel's footprint (as Cycles' bake does) where no
         # surface crosses it; a texel at a wall's foot keeps its one leak-free point.
-        all_footprints.append(texels.texel_footprint(uv_page, world, cover).pinned(clear).take(valid))
+        all_footprints.append(texels.texel_footprint(uv_page, world, cover).pinned(clear & ~pulled).take(valid))
         leak_moved += int(moved.sum())
         leak_buried += int((~valid).sum())
         pages_texels.append((page, width, height, cover, valid, uv_page, members))
@@ -488,7 +490,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         seam_a, seam_b = [], []
         for i, uv_px in members:
             m = targets[i]
-            a, b2 = post.seam_points(m.triangles, uv_px)
+            a, b2 = post.seam_points(m.triangles, uv_px, m.corner_normals)
             seam_a.append(a)
             seam_b.append(b2)
         seam_a, seam_b = np.concatenate(seam_a), np.concatenate(seam_b)

@@ -83,12 +83,19 @@ def stitch_seams(image: np.ndarray, seam_a: np.ndarray, seam_b: np.ndarray, iter
     return flat.reshape(h, w, c).astype(np.float32)
 
 
-def seam_points(triangles: np.ndarray, uv_px: np.ndarray, samples_per_texel: float = 2.0):
-    """Matching texel-space points along UV seams of one mesh.
+SMOOTH_SEAM_COSINE = 0.999  # shading normals within ~2.6 deg on both sides: one smooth surface
 
-    triangles: (T, 3) vertex indices; uv_px: (T, 3, 2) corner UVs in page texels.
-    A seam is an edge two triangles share in 3D whose corner UVs differ.
-    Returns (a (S, 2), b (S, 2)).
+
+def seam_points(triangles: np.ndarray, uv_px: np.ndarray, corner_normals: np.ndarray | None = None,
+                samples_per_texel: float = 2.0):
+    """Matching texel-space points along the smooth UV seams of one mesh.
+
+    triangles: (T, 3) vertex indices; uv_px: (T, 3, 2) corner UVs in page texels;
+    corner_normals: (T, 3, 3) shading normals per corner, or None (every seam is smooth).
+    A seam is an edge two triangles share in 3D whose corner UVs differ.  It is welded
+    only where both triangles' shading normals agree at its two ends (SMOOTH_SEAM_COSINE):
+    across a hard edge (a box's rim, a thin wall's edge face) each face keeps its own
+    light, as Cycles' bake does.  Returns (a (S, 2), b (S, 2)).
     """
     t = len(triangles)
     if t == 0:
@@ -109,6 +116,14 @@ def seam_points(triangles: np.ndarray, uv_px: np.ndarray, samples_per_texel: flo
     i = np.nonzero(pair)[0]
     j = i + 1
     differs = (np.abs(uv_lo[i] - uv_lo[j]).max(axis=1) > 1e-3) | (np.abs(uv_hi[i] - uv_hi[j]).max(axis=1) > 1e-3)
+    if corner_normals is not None:
+        n0 = corner_normals[:, corner[:, 0]].reshape(-1, 3)
+        n1 = corner_normals[:, corner[:, 1]].reshape(-1, 3)
+        n_lo = np.where(swap[:, None], n1, n0)[order]
+        n_hi = np.where(swap[:, None], n0, n1)[order]
+        smooth = ((np.einsum("ij,ij->i", n_lo[i], n_lo[j]) > SMOOTH_SEAM_COSINE)
+                  & (np.einsum("ij,ij->i", n_hi[i], n_hi[j]) > SMOOTH_SEAM_COSINE))
+        differs &= smooth
     i, j = i[differs], j[differs]
     if len(i) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))

@@ -157,6 +157,60 @@ def rasterize(uv_px: np.ndarray, width: int, height: int) -> Coverage:
     return Coverage(width, height, texel[keep], tri[keep], bary[keep].astype(np.float32), score[keep] >= 0)
 
 
+COVERED_GRID = 4  # points per side of a texel square that locate the part its triangle covers
+
+
+def covered_centroids(uv_px: np.ndarray, cover: Coverage) -> np.ndarray:
+    """(N, 3) float64 barycentrics of the centroid of the part of each texel's square that its
+    triangle covers (a COVERED_GRID^2 grid over the square), for texels whose sample point
+    lies on their triangle's edge (the centre outside it, or on it: xatlas puts chart borders
+    through texel centres); the others, and texels no grid point of which is inside, keep
+    their sample point's."""
+    bary = cover.bary.astype(np.float64)
+    border = np.flatnonzero(bary.min(axis=1) < 1e-4)
+    if len(border) == 0:
+        return bary
+    u = uv_px.astype(np.float64)[cover.triangle[border]]
+    a, b, c = u[:, 0], u[:, 1], u[:, 2]
+    double_area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    inv = 1.0 / np.where(np.abs(double_area) > 1e-12, double_area, np.inf)
+    grad_x = np.stack([b[:, 1] - c[:, 1], c[:, 1] - a[:, 1], a[:, 1] - b[:, 1]], axis=1) * inv[:, None]
+    grad_y = np.stack([c[:, 0] - b[:, 0], a[:, 0] - c[:, 0], b[:, 0] - a[:, 0]], axis=1) * inv[:, None]
+    texel = cover.texel[border]
+    x0 = (texel % cover.width).astype(np.float64)
+    y0 = (texel // cover.width).astype(np.float64)
+    base = np.array([1.0, 0.0, 0.0]) + grad_x * (x0 - a[:, 0])[:, None] + grad_y * (y0 - a[:, 1])[:, None]
+    g = (np.arange(COVERED_GRID) + 0.5) / COVERED_GRID
+    total = np.zeros((len(border), 3))
+    count = np.zeros(len(border))
+    for gy in g:
+        for gx in g:
+            p = base + gx * grad_x + gy * grad_y
+            inside = np.all(p >= 0, axis=1)
+            total[inside] += p[inside]
+            count += inside
+    found = count > 0
+    bary[border[found]] = total[found] / count[found, None]
+    return bary
+
+
+def reach_from_inside(tracer, points, inner, normals):
+    """Sample points that their texel's covered part cannot see without crossing a surface
+    (a floor's rim that runs on under a thin wall to its far side) move back to that part's
+    centroid: a border texel holds the light of the surface it shows.  points, inner,
+    normals: (N, 3).  Returns (points (N, 3), moved (N,) bool)."""
+    lift = normals * tracer.offset(inner)[:, None]
+    start = inner + lift
+    span = points + lift - start
+    length = np.linalg.norm(span, axis=1)
+    far = np.flatnonzero(length > 1e-9)
+    moved = np.zeros(len(points), bool)
+    if len(far):
+        blocked = tracer.occluded(start[far], span[far] / length[far, None], length[far])
+        moved[far[blocked]] = True
+    return np.where(moved[:, None], inner, points), moved
+
+
 @dataclass
 class Footprint:
     """Where each texel's light samples may go: a square of FOOTPRINT_WIDTH texels around

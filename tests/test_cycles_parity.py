@@ -1,7 +1,7 @@
 """Zenith's direct light against Cycles' Diffuse bake (Direct, Color off) on Zenith's own UVs.
 
-Per light type, relative RMSE over texels whose centres lie inside a triangle
-(borders eroded by one texel, where Cycles and Zenith sample different points).
+Per light type, relative RMSE over every texel whose centre lies inside a triangle (the
+texels Cycles bakes), and over the best 98% of them beside it.
 """
 
 import numpy as np
@@ -9,18 +9,17 @@ import pytest
 
 import bpy
 
-from scenes import add_light, cycles_diffuse_bake, erode, object_texels, small_room
+from scenes import add_light, cycles_diffuse_bake, object_texels, small_room
 
-# Measured on this machine, preset 'production' (96 shadow rays) against Cycles at 256
-# samples, 8 texels/m, 2,814 texels inside charts: POINT 0.050 (0.063 as a sphere, before
-# Soft Falloff's disk), SPOT 0.181, SUN 0.075, AREA_* 0.042-0.043, EMISSIVE 0.086 (Cycles 256
-# against Cycles 1024 samples: 0.008).  About 1% of texels carry most of it:
-# texels at the foot of a box whose sample point Zenith moves out from under the box
-# (the leak fix) where Cycles samples the texel centre in the dark.  Without the worst
-# 2% of texels every light type is within 2.5%.  Bounds are ~1.4x the measurement.
+# Measured here (bpy 5.0.1), preset 'production' (96 shadow rays) against Cycles at 256
+# samples, 8 texels/m, over all 3,906 texels whose centres lie in a triangle (the ones Cycles
+# bakes): POINT 0.043, SPOT 0.162, SUN 0.065, AREA_* 0.037-0.038, EMISSIVE 0.073; over the
+# best 98% 0.002-0.008.  The rest is at the boxes' feet, where Zenith moves a buried texel's
+# point out from under the box and Cycles samples its centre in the dark: there a path trace
+# agrees with Zenith (tests/test_view.py).  Bounds are 1.5x the all-texel figures.
 BOUNDS = {
-    "POINT": 0.07, "SPOT": 0.26, "SUN": 0.11, "AREA_SQUARE": 0.065, "AREA_RECTANGLE": 0.065,
-    "AREA_DISK": 0.065, "AREA_ELLIPSE": 0.065, "EMISSIVE": 0.13,
+    "POINT": 0.065, "SPOT": 0.24, "SUN": 0.098, "AREA_SQUARE": 0.057, "AREA_RECTANGLE": 0.057,
+    "AREA_DISK": 0.057, "AREA_ELLIPSE": 0.057, "EMISSIVE": 0.11,
 }
 
 
@@ -39,7 +38,7 @@ def test_direct_light_matches_cycles_diffuse_bake(zenith, empty_scene, tmp_path,
     height, width = ours.shape[:2]
     scene.zenith.show_baked = False  # Cycles must see the original shaders
     theirs = cycles_diffuse_bake(objects, "Lightmap", width, height, samples=256)
-    mask = erode(object_texels(objects, "Lightmap", width, height), 1)
+    mask = object_texels(objects, "Lightmap", width, height)
     assert mask.sum() > 1000
     a, b = ours[mask], theirs[..., :3][mask]
     rel_rmse = np.sqrt(np.mean((a - b) ** 2)) / np.mean(b)

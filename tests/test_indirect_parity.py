@@ -4,7 +4,7 @@ import bpy
 import numpy as np
 import pytest
 
-from scenes import add_light, cycles_diffuse_bake, erode, object_texels, small_room
+from scenes import add_light, cycles_diffuse_bake, object_texels, small_room
 
 
 @pytest.mark.cycles
@@ -23,7 +23,7 @@ def test_indirect_light_matches_cycles_direct_plus_indirect(zenith, empty_scene,
     empty_scene.zenith.show_baked = False
     theirs = cycles_diffuse_bake(objects, "Lightmap", width, height, samples=512, direct_only=False,
                                  bounces=bounces)[..., :3]
-    mask = erode(object_texels(objects, "Lightmap", width, height), 1)
+    mask = object_texels(objects, "Lightmap", width, height)
     a, b = ours[mask], theirs[mask]
     rel = np.sqrt(np.mean((a - b) ** 2)) / b.mean()
     ratio = a.mean() / b.mean()
@@ -31,4 +31,5 @@ def test_indirect_light_matches_cycles_direct_plus_indirect(zenith, empty_scene,
           f"phases {sorted(report['phase_seconds'])}")
     assert {"photon tracing", "kd-tree", "illumination cut"} <= set(report["phase_seconds"])
     assert abs(ratio - 1) < 0.05
-    assert rel < 0.15
+    # Measured over all 3,906 texels inside triangles: 0.043 (1 bounce), 0.054 (3 bounces).
+    assert rel < 0.08

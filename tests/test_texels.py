@@ -113,3 +113,73 @@ def test_an_xatlas_atlas_outlives_its_unwrap_until_its_workers_have_settled():
     chart = atlas._xatlas_unwrap(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float),
                                  np.array([[0, 1, 2], [0, 2, 3]]), 10.0, 1)
     assert chart.uv.shape == (2, 3, 2) and np.isfinite(chart.uv).all()
+
+
+def _cube(flat: bool):
+    """A unit cube of 8 shared vertices, 12 triangles, every face its own UV chart on a 4 x 3
+    grid of 10-texel cells: every edge is a UV seam.  Corner normals are the faces' (flat)
+    or the vertices' directions from the centre (smooth)."""
+    v = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    tris, uv, normals = [], [], []
+    cell = np.array([[1, 1], [9, 1], [9, 9], [1, 9]], float)
+    for k, q in enumerate(quads):
+        origin = np.array([10 * (k % 4), 10 * (k // 4)], float)
+        face = np.cross(v[q[1]] - v[q[0]], v[q[2]] - v[q[0]])
+        for c in ((0, 1, 2), (0, 2, 3)):
+            tris.append([q[i] for i in c])
+            uv.append(origin + cell[list(c)])
+            normals.append([face if flat else v[q[i]] - 0.5 for i in c])
+    normals = np.array(normals)
+    return np.array(tris), np.array(uv), normals / np.linalg.norm(normals, axis=2, keepdims=True)
+
+
+def test_seams_across_hard_edges_are_not_welded_and_smooth_ones_are():
+    """A flat-shaded cube's faces meet at hard edges: each keeps its own light, so no seam
+    point is made there (only the quads' diagonals, which lie inside one chart, would be
+    smooth, and they are no seams).  The same cube shaded smooth welds all 12 edges."""
+    tris, uv, flat = _cube(True)
+    a, _ = post.seam_points(tris, uv, flat)
+    assert len(a) == 0
+    _, _, smooth = _cube(False)
+    a, b = post.seam_points(tris, uv, smooth)
+    assert len(a) == 12 * 16  # 8 texels along each edge, 2 points a texel
+    assert np.linalg.norm(a - b, axis=1).min() >= 2.0  # the two sides of each lie in other cells
+    a_all, _ = post.seam_points(tris, uv)  # without normals every seam is welded, as before
+    assert len(a_all) == len(a)
+
+
+def test_a_box_lit_from_above_keeps_its_top_face_light_out_to_the_rim():
+    """Sun of strength S straight down on a flat-shaded box of shared vertices: the top
+    face stores S / pi everywhere, its rim included, and the sides (edge-on to the sun)
+    store nothing.  Bilinear reads just inside the top face's edges get S / pi: nothing
+    of the dark sides is welded into it."""
+    from kernels import lightmap
+    from kernels.scene import BakeSettings, LightSnapshot, MeshSnapshot
+
+    tris, _, normals = _cube(True)
+    v = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float) * 2.0
+    t = len(tris)
+    box = MeshSnapshot("Box", v, tris.astype(np.int32), normals.astype(np.float32),
+                       np.full((t, 3), 0.8, np.float32), np.zeros((t, 3), np.float32))
+    settings = BakeSettings.preset("draft", texel_density=8.0, bounces=0, sun_shadows="rays")
+    layout = lightmap.layout([box], settings)
+    box.lightmap_uv, box.page = layout.uv[0], layout.page[0]
+    sun = LightSnapshot("Sun", "SUN", np.full(3, 3.0), direction=np.array([0.0, 0.0, -1.0]))
+    result = lightmap.bake([box], [sun], settings, layout.pages)
+    page = result.pages[0][..., 0]
+    height, width = page.shape
+    top = np.flatnonzero(normals[:, 0, 2] > 0.5)
+    # Points 0.1 texel inside every edge of the top face, along its whole length.
+    corners = box.lightmap_uv[top] * np.array([width, height])
+    centroid = corners.reshape(-1, 2).mean(axis=0)
+    s = np.linspace(0.02, 0.98, 40)[:, None]
+    points = []
+    for tri in corners:
+        for i in range(3):
+            p, q = tri[i], tri[(i + 1) % 3]
+            edge = p + (q - p) * s
+            points.append(edge + 0.1 * (centroid - edge) / np.linalg.norm(centroid - edge, axis=1, keepdims=True))
+    index, weight = post._bilinear_footprint(np.concatenate(points), width, height)
+    read = (page.reshape(-1)[index] * weight).sum(axis=1)
+    assert np.allclose(read, 3.0 / np.pi, rtol=0.01), (read.min(), read.max())
