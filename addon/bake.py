@@ -23,7 +23,7 @@ import numpy as np
 
 from ..kernels import lightmap
 from ..kernels.scene import BakeError, BakeSettings
-from . import snapshot, writeback
+from . import snapshot, surface, writeback
 
 
 def lightmap_stem(scene) -> str:
@@ -109,13 +109,8 @@ class BakeJob:
         self.warnings += warnings
         if not self.targets:
             raise BakeError("nothing to bake: no visible mesh object is included in the bake")
-        glossy = snapshot.glossy_layers(self.targets + self.casters) if self.settings.bounces > 0 else []
-        if glossy:
-            shown = ", ".join(glossy[:5]) + (f" and {len(glossy) - 5} more" if len(glossy) > 5 else "")
-            self.warnings.append(f"{shown}: a specular layer (Specular IOR Level, Metallic, Transmission or "
-                                 "Coat above 0); indirect light bounces off them diffusely with their Base "
-                                 "Color, a few per cent brighter than Cycles (Roughness 1 and Specular IOR "
-                                 "Level 0 match it)")
+        if self.settings.bounces > 0:
+            self._material_warnings()
         self.originals = []
         for ob in self.targets:
             snap, loops = snapshot.original_mesh(ob, self.uv_name, ob.zenith.resolution_scale)
@@ -131,6 +126,23 @@ class BakeJob:
             self.originals.append((ob, snap, loops))
         self.cache_dir = cache_folder(self.folder)
         self.seconds["snapshot"] = time.perf_counter() - t
+
+    def _material_warnings(self):
+        """Name the materials whose light the bounces do not model: light through transmissive
+        surfaces, and the specular layer of objects that only cast shadows (baked objects'
+        colours come from Cycles' colour bakes, ``surface``)."""
+
+        def listed(names):
+            return ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+
+        clear = snapshot.transmissive(self.targets + self.casters)
+        if clear:
+            self.warnings.append(f"{listed(clear)}: Transmission above 0; light passing through them is not "
+                                 "baked, only the light they reflect")
+        glossy = snapshot.glossy_layers(self.casters)
+        if glossy:
+            self.warnings.append(f"{listed(glossy)}: a specular layer on objects that only cast shadows; "
+                                 "light bounces off them diffusely with their Base Color")
 
     # stage 2 (worker)
     def unwrap(self, cancelled=lambda: False):
@@ -166,15 +178,37 @@ class BakeJob:
         depsgraph = bpy.context.evaluated_depsgraph_get()
         depsgraph.update()
         self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
+        self.albedo_pages = self._surface_colors(self.meshes)
         self.meshes += [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, False) for ob in self.casters]
         self.lights = snapshot.light_snapshots(self.scene, depsgraph, self.view_layer)
         self.seconds["snapshot"] += time.perf_counter() - t
+
+    def _surface_colors(self, meshes):
+        """Where a baked object's material is not of plain values, every baked object's albedo and
+        emission per triangle, and the pages' albedo per texel, from Cycles' colour bakes
+        (``surface``); None (the socket values stand) where every material is plain."""
+        if not surface.needs_color_bake(self.targets, albedo=self.settings.bounces > 0):
+            return None
+        usable = [(ob, m) for ob, m in zip(self.targets, meshes) if m.page is not None and m.lightmap_uv is not None]
+        colors, baked = surface.surface_colors(self.scene, [ob for ob, _ in usable], [m.page for _, m in usable],
+                                               self.layout.pages, self.uv_name)
+        pages = [np.zeros((h, w, 3), np.float32) if c is None else c[0] for c, (w, h) in zip(colors, self.layout.pages)]
+        for ob, m in usable:
+            uv_px = m.lightmap_uv * np.array(self.layout.pages[m.page], np.float32)
+            if ob.name not in baked:  # its socket values stand, on its own texels too
+                pages[m.page] = surface.paint_triangles(pages[m.page], uv_px, m.albedo)
+                continue
+            _, emission, covered = colors[m.page]
+            m.albedo, pages[m.page] = surface.triangle_means(pages[m.page], covered, uv_px)
+            m.emission, _ = surface.triangle_means(emission, covered, uv_px)
+        return pages
 
     # stage 4 (worker)
     def trace(self, cancelled=lambda: False):
         self.result = lightmap.bake(self.meshes, self.lights, self.settings, self.layout.pages,
                                     progress=self._progress, cancelled=cancelled, sky=self.sky,
-                                    cache_dir=self.cache_dir)
+                                    cache_dir=self.cache_dir,
+                                    albedo_pages=self.albedo_pages)
         # The setting, and per sun what it came to ("auto" picks rays or a map by cost).
         self.result.stats["sun_shadow_methods"] = self.result.stats.pop("sun_shadows", {})
         self.result.stats["sun_shadows"] = self.settings.sun_shadows

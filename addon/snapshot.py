@@ -99,27 +99,34 @@ def material_colors(ob, material_index):
     return albedo[index], emission[index]
 
 
-def glossy_layers(objects) -> list[str]:
-    """Names of the Principled BSDF materials of ``objects`` that reflect part of their light
-    by a specular layer (Specular IOR Level, Metallic, Transmission or Coat above 0).  Zenith
-    bounces light off every surface diffusely with its Base Color; Cycles takes the layer's
-    share out of the diffuse light (measured on the demo level: Zenith's indirect 4.6% brighter
-    than Cycles'; with Roughness 1 and Specular IOR Level 0 the bake is within 0.3% of Cycles)."""
-    names = []
+def _principled_materials(objects):
+    """(material, Principled BSDF node) of every slot of ``objects``, each material once."""
+    seen = set()
     for ob in objects:
         for slot in ob.material_slots:
             mat = slot.material
-            if mat is None or mat.node_tree is None or mat.name in names:
+            if mat is None or mat.node_tree is None or mat.name in seen:
                 continue
-            for node in mat.node_tree.nodes:
-                if node.bl_idname != "ShaderNodeBsdfPrincipled":
-                    continue
-                inputs = node.inputs
-                if any(name in inputs and inputs[name].default_value > 0 for name in
-                       ("Specular IOR Level", "Metallic", "Transmission Weight", "Coat Weight")):
-                    names.append(mat.name)
-                break
-    return names
+            seen.add(mat.name)
+            node = next((n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"), None)
+            if node is not None:
+                yield mat, node
+
+
+def glossy_layers(objects) -> list[str]:
+    """Names of the Principled BSDF materials of ``objects`` that reflect part of their light
+    by a specular layer (Specular IOR Level, Metallic, Transmission or Coat above 0), which
+    Zenith's socket values leave out (their Base Color bounces all the light diffusely)."""
+    return [mat.name for mat, node in _principled_materials(objects)
+            if any(name in node.inputs and node.inputs[name].default_value > 0 for name in
+                   ("Specular IOR Level", "Metallic", "Transmission Weight", "Coat Weight"))]
+
+
+def transmissive(objects) -> list[str]:
+    """Names of the Principled BSDF materials of ``objects`` with Transmission above 0: the light
+    through them is not baked."""
+    return [mat.name for mat, node in _principled_materials(objects)
+            if "Transmission Weight" in node.inputs and node.inputs["Transmission Weight"].default_value > 0]
 
 
 def original_mesh(ob, uv_name, scale):

@@ -141,7 +141,8 @@ def _unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 def indirect_light(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle,
-                   settings_dict, rng, progress=None, cancelled=None, sky=None, lightmap_lookup=None):
+                   settings_dict, rng, progress=None, cancelled=None, sky=None, lightmap_lookup=None,
+                   albedo_lookup=None):
     """Indirect E / pi at texels, (N, 3) float32, and stats.
 
     points: (N, 3) world, metres.  normals: (N, 3) unit shading normals.
@@ -161,6 +162,9 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     rays, the cut is looked up once per texel and the hits read that field instead of the cut.
     With bounce_source "auto" and every reflecting triangle baked, the hits read bounces
     1..N-1 from earlier passes' texels instead (the module's docstring) and no photon is traced.
+    albedo_lookup: None, or a LightmapLookup of the baked surfaces' albedo per texel (its
+    reads give pi x albedo): gather hits on them reflect with the albedo at the hit (a
+    textured floor bounces its texture's light), others with their triangle's.
     Returns None if ``cancelled()`` turns true.  stats["phase_seconds"] uses the 2009 talk's
     phase names; stats also counts photons, cut nodes, clusters and rays.
     """
@@ -272,6 +276,14 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         lightmap = lightmap_lookup(at_texels)
     inside = {"seconds": 0.0}
 
+    def albedo_at(y, ny, prim):
+        """(H, 3) albedo at gather hits: the texels' where the hit reads them, else its triangle's."""
+        value = np.take(albedo, prim, axis=0)
+        if albedo_lookup is not None and len(y):
+            texel, ok = albedo_lookup.read(y, ny, prim, tested=(False,))[0]
+            value[ok] = np.clip(texel[ok] / np.pi, 0.0, 1.0)
+        return value
+
     def on_pass(value):
         """The texels' bounces so far become what the next pass's hits read."""
         earlier["map"] = lightmap_lookup(value.astype(np.float32), direct=False)
@@ -281,7 +293,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         """A reader of the radiance that gather hits reflect of the bounces an earlier pass put
         in the texels (the texels' values are read untested: that light is smooth)."""
         taps = earlier["map"].taps(y, ny, prim)
-        reflect = albedo[prim] / np.pi
+        reflect = albedo_at(y, ny, prim) / np.pi
 
         def read():
             value, ok = earlier["map"].read_taps(taps, tested=(False,))[0]
@@ -329,7 +341,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             stats["direct rays at hits"] += tracer.ray_count - rays_before
             seconds["direct at gather hits"] += time.perf_counter() - clock
         inside["seconds"] += time.perf_counter() - start
-        e *= np.take(albedo, prim, axis=0) / np.pi
+        e *= albedo_at(y, ny, prim) / np.pi
         if everything:
             return e
         out = np.zeros((hits, 3))

@@ -85,6 +85,7 @@ def usable_triangles(mesh: MeshSnapshot) -> np.ndarray:
 
 LOOKUP_CONTRAST = 0.5  # a hit reads the lightmap where its texels lie within 2x of each other
 LOOKUP_CHUNK = 1 << 16  # hits per chunk of a lookup (chunks run on every core at once)
+LOOKUP_DILATION = 2  # texels a lookup page is grown by, so hits by a chart border find values
 
 
 class LightmapLookup:
@@ -259,11 +260,7 @@ def lightmap_lookup(tracer, casters, targets, usable, pages_texels, values, like
     """Pages of texel values (N, 3 F), dilated by two texels, and, per ray-scene triangle,
     where it lies on them: for gather hits to read (LightmapLookup).  like: an earlier lookup
     of the same bake, whose triangles' places are kept (only the values are new)."""
-    pages, covered = [], []
-    for image, mask in page_images(pages_texels, values):
-        image, mask = post.dilate(image, mask, 2)
-        pages.append(image)
-        covered.append(mask)
+    pages, covered = _dilated_pages(pages_texels, values)
     if like is not None:
         return like.with_pages(pages, covered)
     count = len(tracer.triangles)
@@ -284,8 +281,37 @@ def lightmap_lookup(tracer, casters, targets, usable, pages_texels, values, like
     return LightmapLookup(tracer, prim_page, prim_uv, prim_side, pages, covered)
 
 
+def texel_values(pages_texels, pages) -> np.ndarray:
+    """(N, C) values of per-page (H, W, C) images at the valid texels of every page, in order."""
+    parts = []
+    for (page, width, height, cover, valid, uv_page, members), image in zip(pages_texels, pages):
+        parts.append(np.asarray(image, np.float32).reshape(height * width, -1)[cover.texel[valid]])
+    return np.concatenate(parts)
+
+
+def albedo_lookup(albedo_pages, pages_texels, lookup):
+    """A LightmapLookup of the texels' albedo (pages_texels' order), or None without pages; its
+    reads give pi x albedo, as they give E from E / pi.  lookup: the bake's lightmap lookup
+    maker, whose triangles' places it shares."""
+    if albedo_pages is None:
+        return None
+    base = lookup(np.zeros((sum(int(e[4].sum()) for e in pages_texels), 3), np.float32), direct=False)
+    return base.with_pages(*_dilated_pages(pages_texels, texel_values(pages_texels, albedo_pages)))
+
+
+def _dilated_pages(pages_texels, values):
+    """Pages of texel values (N, C), dilated by two texels, and their coverage: (pages, covered)."""
+    pages, covered = [], []
+    for image, mask in page_images(pages_texels, values):
+        image, mask = post.dilate(image, mask, LOOKUP_DILATION)
+        pages.append(image)
+        covered.append(mask)
+    return pages, covered
+
+
 def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,
-         layout_pages, progress=None, cancelled=None, sky=None, cache_dir: str | None = None) -> BakeResult:
+         layout_pages, progress=None, cancelled=None, sky=None, cache_dir: str | None = None,
+         albedo_pages=None) -> BakeResult:
     """Bake direct light into lightmap pages.
 
     Each baked mesh carries ``lightmap_uv`` in [0, 1] of its ``page``;
@@ -454,7 +480,8 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
                                            gather_rays=settings.gather_rays,
                                            bounce_source=settings.bounce_source), rng,
                                       progress=phases.report, cancelled=cancelled, sky=sky_photons,
-                                      lightmap_lookup=lookup)
+                                      lightmap_lookup=lookup,
+                                      albedo_lookup=albedo_lookup(albedo_pages, pages_texels, lookup))
         if out is None:
             raise Cancelled()
         extra, indirect_stats = out

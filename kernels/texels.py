@@ -206,7 +206,10 @@ def reach_from_inside(tracer, points, inner, normals):
     far = np.flatnonzero(length > 1e-9)
     moved = np.zeros(len(points), bool)
     if len(far):
-        blocked = tracer.occluded(start[far], span[far] / length[far, None], length[far])
+        # A little past the point: a wall whose face runs through the rim itself (a corner
+        # where the rim meets it) blocks it too.
+        reach = 1.01 * length[far] + 4 * tracer.offset(points[far])
+        blocked = tracer.occluded(start[far], span[far] / length[far, None], reach)
         moved[far[blocked]] = True
     return np.where(moved[:, None], inner, points), moved
 
@@ -370,8 +373,29 @@ def fix_leaks(tracer, points, normals, face_normals, footprint, rng, directions:
             best_point[closer] = hit_point + ng[closer] * step
             best_t[closer] = t[closer]
     moved = np.isfinite(best_t)
-    buried = back_hits == directions
+    buried = (back_hits == directions) | capped(tracer, best_point, face_normals, footprint)
+    # A footprint that reaches under a cap keeps its samples at its point (outside the cap).
+    reach = 0.5 * FOOTPRINT_WIDTH * footprint[:, None]
+    for a, b in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        corner = best_point + reach * (a * tangent + b * bitangent)
+        crossed |= capped(tracer, corner, face_normals, footprint)
     return best_point, ~buried, moved, ~crossed
+
+
+CAP_GAP = 0.1  # texels: a surface this close over a point, facing away from it, hides it
+
+
+def capped(tracer, points, normals, footprint) -> np.ndarray:
+    """(N,) bool: points under the back of a surface less than CAP_GAP texels above them (the
+    ceiling behind a flush lamp, a floor under a rug).  No camera sees them, so their texels
+    take their visible neighbours' light (dilation) and the bright light that leaks into
+    such a gap does not bleed out through bilinear filtering."""
+    lift = tracer.offset(points)
+    origin = points + normals * lift[:, None]
+    t, prim = tracer.intersect(origin, normals, CAP_GAP * footprint)
+    hit = prim >= 0
+    ng = tracer.face_normals[np.maximum(prim, 0)]
+    return hit & (np.einsum("ij,ij->i", ng, normals, optimize=True) > 0)
 
 
 def orthonormal_basis(normals: np.ndarray):

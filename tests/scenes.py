@@ -113,10 +113,11 @@ def shadow_scene():
 
 
 def cycles_diffuse_bake(objects, uv_name, width, height, samples=64, direct_only=True, bake_type="DIFFUSE",
-                        bounces=4):
+                        bounces=4, glossy_bounces=0):
     """Cycles' Diffuse bake (Color off) of ``objects`` on UV map ``uv_name``: (H, W, 4) float32.
 
-    bake_type "EMIT" bakes the emitted radiance instead."""
+    bake_type "EMIT" bakes the emitted radiance instead.  glossy_bounces: 0 leaves out light
+    that reaches a texel by way of a glossy reflection elsewhere."""
     scene = bpy.context.scene
     scene.render.engine = "CYCLES"
     scene.cycles.device = "CPU"
@@ -124,7 +125,8 @@ def cycles_diffuse_bake(objects, uv_name, width, height, samples=64, direct_only
     scene.cycles.use_denoising = False
     scene.render.bake.margin = 0
     scene.cycles.max_bounces = scene.cycles.diffuse_bounces = bounces
-    scene.cycles.glossy_bounces = scene.cycles.transmission_bounces = 0
+    scene.cycles.glossy_bounces = glossy_bounces
+    scene.cycles.transmission_bounces = 0
     scene.render.bake.use_clear = True
     image = bpy.data.images.new("Cycles Bake", width, height, float_buffer=True, alpha=True)
     added = []

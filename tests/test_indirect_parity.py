@@ -1,5 +1,7 @@
 """Direct + indirect lightmaps against Cycles' Diffuse bake (Direct + Indirect, Color off)."""
 
+import math
+
 import bpy
 import numpy as np
 import pytest
@@ -33,3 +35,83 @@ def test_indirect_light_matches_cycles_direct_plus_indirect(zenith, empty_scene,
     assert abs(ratio - 1) < 0.05
     # Measured over all 3,906 texels inside triangles: 0.043 (1 bounce), 0.054 (3 bounces).
     assert rel < 0.08
+
+
+def checker_material(name, dark, light, squares):
+    """A diffuse-only Principled BSDF whose Base Color is a Checker Texture on the UVMap."""
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    tree = mat.node_tree
+    bsdf = tree.nodes["Principled BSDF"]
+    bsdf.inputs["Roughness"].default_value = 1.0
+    bsdf.inputs["Specular IOR Level"].default_value = 0.0
+    uv = tree.nodes.new("ShaderNodeUVMap")
+    uv.uv_map = "UVMap"
+    checker = tree.nodes.new("ShaderNodeTexChecker")
+    checker.inputs["Scale"].default_value = squares
+    checker.inputs["Color1"].default_value = (*dark, 1)
+    checker.inputs["Color2"].default_value = (*light, 1)
+    tree.links.new(uv.outputs["UV"], checker.inputs["Vector"])
+    tree.links.new(checker.outputs["Color"], bsdf.inputs["Base Color"])
+    return mat
+
+
+@pytest.mark.cycles
+def test_a_textured_floor_bounces_its_texture_colour_onto_a_white_wall(zenith, empty_scene, tmp_path):
+    """A 4 x 4 m floor whose Base Color is a checker of dark red and light green squares
+    (0.5 m), lit by a sun edge-on to a white wall at the floor's edge: the wall sees only the
+    floor's bounce.  Its light has the checker's colour and level, not the socket's unused
+    grey default (0.8, which read 2.3x, 2.2x and 11x Cycles' red, green and blue), per channel
+    within 4.5% of Cycles' Diffuse bake (measured 1.017 / 1.030 / 1.026 at 256 samples,
+    1.018 / 1.023 / 1.022 at 1024)."""
+    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from scenes import diffuse_material, plane
+
+    floor = plane("Floor", (4, 4), (0, 0, 0), material=checker_material("Checker", (0.6, 0.05, 0.05),
+                                                                        (0.1, 0.7, 0.1), 8.0))
+    wall = plane("Wall", (4, 3), (2, 0, 1.5), rotation=(0, -math.pi / 2, 0), material=diffuse_material("White"))
+    sun = add_light("SUN")
+    sun.data.angle = 0.0
+    sun.rotation_euler = (math.radians(35), 0, 0)  # in the y-z plane: edge-on to the wall (x = 2)
+    empty_scene.zenith.texel_density = 8.0
+    BakeJob(bpy.context, "preview", str(tmp_path), bounces=1).run_blocking()
+    ours = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
+    height, width = ours.shape[:2]
+    empty_scene.zenith.show_baked = False
+    theirs = cycles_diffuse_bake([floor, wall], "Lightmap", width, height, samples=256, direct_only=False,
+                                 bounces=1)[..., :3]
+    mask = object_texels([wall], "Lightmap", width, height)
+    ratio = ours[mask].mean(axis=0) / theirs[mask].mean(axis=0)
+    print(f"wall's bounce light, Zenith / Cycles per channel: {np.round(ratio, 4).tolist()}")
+    assert np.all(np.abs(ratio - 1) < 0.045)
+
+
+@pytest.mark.cycles
+def test_a_textured_emitter_lights_the_room_with_its_texture_s_power(zenith, empty_scene, tmp_path):
+    """A ceiling panel whose Emission Color is a black and white checker: it emits half the
+    power its socket's constant colour would, and the direct light it casts on the room is
+    Cycles' within 3% in the mean."""
+    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from scenes import emission_material, plane
+
+    objects = small_room()
+    panel = plane("Panel", (1.2, 0.8), (0.3, -0.5, 2.6), rotation=(math.pi, 0, 0),
+                  material=emission_material("Screen", (1.0, 1.0, 1.0), 20.0))
+    tree = panel.material_slots[0].material.node_tree
+    checker = tree.nodes.new("ShaderNodeTexChecker")
+    checker.inputs["Scale"].default_value = 4.0
+    checker.inputs["Color1"].default_value = (0.0, 0.0, 0.0, 1)
+    checker.inputs["Color2"].default_value = (1.0, 1.0, 1.0, 1)
+    tree.links.new(checker.outputs["Color"], tree.nodes["Emission"].inputs["Color"])
+    empty_scene.zenith.texel_density = 8.0
+    BakeJob(bpy.context, "preview", str(tmp_path), bounces=0).run_blocking()
+    ours = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
+    height, width = ours.shape[:2]
+    empty_scene.zenith.show_baked = False
+    theirs = cycles_diffuse_bake(objects + [panel], "Lightmap", width, height, samples=256)[..., :3]
+    mask = object_texels(objects, "Lightmap", width, height)
+    ratio = float(ours[mask].mean() / theirs[mask].mean())
+    print(f"the room's direct light from the textured panel, Zenith / Cycles: {ratio:.4f}")
+    assert abs(ratio - 1) < 0.03

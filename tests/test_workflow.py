@@ -239,11 +239,11 @@ def test_command_line_fails_with_one_line_reasons(tmp_path):
     assert bad.returncode != 0 and "invalid choice" in bad.stderr.strip().splitlines()[-1]
 
 
-def test_glossy_principled_materials_are_named_in_a_warning_when_light_bounces(zenith, empty_scene, tmp_path):
-    """Zenith bounces light diffusely with the Base Color; a Principled BSDF with a specular
-    layer (Blender's default: Specular IOR Level 0.5) bounces less diffuse light in Cycles
-    (the level's indirect: 4.6% brighter in Zenith), so a bake with bounces says which
-    materials those are; pure diffuse ones (the tests' scenes) and direct-only bakes do not."""
+def test_materials_whose_light_the_bounces_leave_out_are_named_in_a_warning(zenith, empty_scene, tmp_path):
+    """Baked objects' colours, specular layers included, come from Cycles' colour bakes, so a
+    default Principled BSDF (Specular IOR Level 0.5) or a metal on a baked object needs no
+    warning.  What the bounces leave out is named: light through a transmissive material, and
+    the specular layer of an object that only casts shadows (it bounces its Base Color)."""
     from bl_ext.user_default.zenith.addon.bake import BakeJob
 
     small_room()
@@ -254,14 +254,24 @@ def test_glossy_principled_materials_are_named_in_a_warning_when_light_bounces(z
     metal.use_nodes = True
     metal.node_tree.nodes["Principled BSDF"].inputs["Specular IOR Level"].default_value = 0.0
     metal.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    glass = bpy.data.materials.new("Glass")
+    glass.use_nodes = True
+    glass.node_tree.nodes["Principled BSDF"].inputs["Transmission Weight"].default_value = 1.0
     box("Table", (1, 1, 0.1), (0, -1, 0.9), material=glossy)
     box("Lamp Base", (0.2, 0.2, 0.2), (0, -1, 1.05), material=metal)
+    box("Vase", (0.2, 0.2, 0.4), (1, -1, 0.2), material=glass)
+    shelf = box("Shelf", (1, 0.3, 0.05), (-1, 1.5, 1.5), material=glossy.copy())
+    shelf.zenith.shadows_only = True
 
     def warnings(bounces):
         job = BakeJob(bpy.context, "draft", str(tmp_path), bounces=bounces)
         job.gather()
-        return [w for w in job.warnings if "specular layer" in w]
+        return job.warnings
 
     found = warnings(2)
-    assert len(found) == 1 and "Varnish" in found[0] and "Brass" in found[0] and "Room" not in found[0]
+    through = [w for w in found if "Transmission" in w]
+    layered = [w for w in found if "specular layer" in w]
+    assert len(through) == 1 and "Glass" in through[0]
+    assert len(layered) == 1 and "Varnish.001" in layered[0] and "Brass" not in layered[0]
+    assert not any("Varnish" in w and "Varnish.001" not in w for w in found)
     assert warnings(0) == []

@@ -98,7 +98,9 @@ def _setup_cycles(samples, bounces, resolution):
 
 def render_views(cameras, folder, name, samples, bounces, resolution=(128, 96), normals=True):
     """Cycles renders of ``cameras``: a list of (rgba (H, W, 4), shading normal (H, W, 3)) float32,
-    rows from the top (the normal None unless ``normals``)."""
+    rows from the top.  Alpha is 1 where an object ``show_only`` scores is seen (a second,
+    cheap render in which the others are holdouts gives it, and the normals); the main
+    render keeps every surface as it is, so emitters still emit."""
     scene = _setup_cycles(samples, bounces, resolution)
     layer = bpy.context.view_layer
     out = []
@@ -107,27 +109,37 @@ def render_views(cameras, folder, name, samples, bounces, resolution=(128, 96), 
         scene.render.filepath = os.path.join(folder, f"{name}_{k}.exr")
         bpy.ops.render.render(write_still=True)
         rgba = _read(scene.render.filepath)
-        normal = None
-        if normals:
-            scene.cycles.samples, scene.cycles.max_bounces = 4, 0
-            layer.material_override = _normal_material()
-            scene.render.filepath = os.path.join(folder, f"{name}_{k}_normal.exr")
-            try:
-                bpy.ops.render.render(write_still=True)
-            finally:
-                layer.material_override = None
-                scene.cycles.samples, scene.cycles.max_bounces = samples, bounces
-            normal = _read(scene.render.filepath)[..., :3] * 2 - 1
-        out.append((rgba, normal))
+        scene.cycles.samples, scene.cycles.max_bounces = 4, 0
+        layer.material_override = _normal_material()
+        others = [ob for ob in scene.objects if ob.type in SURFACES and _scored and ob.name not in _scored]
+        for ob in others:
+            ob.is_holdout = True
+        scene.render.filepath = os.path.join(folder, f"{name}_{k}_mask.exr")
+        try:
+            bpy.ops.render.render(write_still=True)
+        finally:
+            for ob in others:
+                ob.is_holdout = False
+            layer.material_override = None
+            scene.cycles.samples, scene.cycles.max_bounces = samples, bounces
+        mask = _read(scene.render.filepath)
+        rgba[..., 3] = mask[..., 3]
+        out.append((rgba, mask[..., :3] * 2 - 1 if normals else None))
     return out
 
 
+SURFACES = ("MESH", "CURVE", "FONT", "SURFACE", "META")
+_scored = set()  # names of the objects show_only scores (empty: every surface)
+
+
 def show_only(objects):
-    """Hide every other object (and every light) from camera rays; they still cast and emit light."""
-    keep = {ob.name for ob in objects}
+    """Score only ``objects``: the others still hide what lies behind them, cast and emit light,
+    but their pixels are left out (alpha 0); lights are hidden from camera rays."""
+    _scored.clear()
+    _scored.update(ob.name for ob in objects)
     for ob in bpy.context.scene.objects:
-        if ob.type in ("MESH", "LIGHT", "CURVE", "FONT", "SURFACE", "META"):
-            ob.visible_camera = ob.name in keep
+        if ob.type == "LIGHT":
+            ob.visible_camera = False
 
 
 def lightmap_views(cameras, folder, name="lightmap", samples=16, resolution=(128, 96), normals=True):
@@ -165,8 +177,17 @@ def swap_lightmap_page(path, pixels):
 
 
 def covered(views):
-    """(N,) bool per view: pixels whose alpha is (almost) one in every render given."""
-    return [np.all([v[0][..., 3] > 0.999 for v in group], axis=0) for group in zip(*views)]
+    """(H, W) bool per view: pixels whose alpha is one in every render given, and in their
+    8 neighbours' too, so no pixel mixes in a little of an unscored emitter beside it (the
+    renders' anti-aliasing differs: a lamp 300 times as bright as the room weighs in)."""
+    masks = []
+    for group in zip(*views):
+        mask = np.all([v[0][..., 3] > 0.999 for v in group], axis=0)
+        h, w = mask.shape
+        padded = np.pad(mask, 1)
+        masks.append(np.all([padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+                             for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0))
+    return masks
 
 
 def relative_rmse(ours, theirs, masks):
