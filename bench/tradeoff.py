@@ -13,9 +13,11 @@ or its runs have taken --repeat-seconds in all, and its time is the median of
 its runs: a bake of a second varies by about 25% from run to run on a 2-core
 machine, and the first bake in the process pays one-off costs.  Both engines
 are deterministic for a fixed seed, so every run gives the same image.
-Every result is scored by relative RMSE over texels inside triangles (and over
-the best 98%, raw and net of the reference's noise) against a converged
-reference: Cycles at --reference samples (one count, or one per scene; every
+Every result is scored by what cameras see: the scene rendered from three fixed
+cameras through the lightmap alone (tests/view.py), against the same render of a
+converged reference page, relative RMSE over covered pixels; beside it per texel,
+over every texel inside a triangle and over the best 98% (raw and net of the
+reference's noise).  The reference is Cycles at --reference samples (one count, or one per scene; every
 sample at every texel, in two halves with seeds 0 and 1, whose difference
 measures the reference's own noise: errors near it are the reference's, not the
 candidate's; the timed Cycles bakes use seed 2), cached in bench/cache/ so it is
@@ -144,6 +146,76 @@ def level_380k():
 
 
 SCENES = {"cornell": cornell_box, "window": window_room, "level": level, "level_380k": level_380k}
+# Fixed cameras per scene, (location, target) in metres; None: three around the scene's bounds.
+VIEWS = {
+    "cornell": [((0.278, 0.42, 0.273), (0.278, -0.28, 0.273)), ((0.1, 0.3, 0.45), (0.35, -0.4, 0.1)),
+                ((0.45, 0.3, 0.12), (0.2, -0.4, 0.35))],
+    "window": [((2.0, -1.6, 2.2), (-1, 1, 0.5)), ((-2.0, 1.5, 1.5), (1, -1, 0.8)), ((0, -1.5, 2.8), (0.5, 0.5, 0))],
+}
+VIEW_RESOLUTION = (160, 120)
+
+
+def scene_views(name, objects):
+    """The scene's cameras: VIEWS, or three looking at the centre of the objects' bounds."""
+    if name in VIEWS:
+        return VIEWS[name]
+    import numpy as np
+    from mathutils import Vector
+
+    corners = np.array([[*(o.matrix_world @ Vector(c))] for o in objects for c in o.bound_box])
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    centre, size = 0.5 * (lo + hi), 0.5 * np.linalg.norm(hi - lo)
+    return [(tuple(centre + size * np.array(d)), tuple(centre)) for d in
+            ((0.8, -0.8, 0.7), (-0.9, -0.5, 0.5), (0.2, 0.9, 0.8))]
+
+
+def truth_views(cameras, folder, samples, bounces, key, cache):
+    """A Cycles path trace of the scene from ``cameras`` (tests/view.py), cached by ``key``."""
+    import numpy as np
+
+    import view
+
+    path = os.path.join(cache, f"truth_{key}.npz")
+    if os.path.exists(path):
+        stored = np.load(path)
+        return [(image, None) for image in stored["views"]]
+    t = time.perf_counter()
+    seen = view.truth_views(cameras, folder, samples, bounces, resolution=VIEW_RESOLUTION)
+    print(f"truth at {samples} samples took {time.perf_counter() - t:.0f} s", flush=True)
+    np.savez_compressed(path, views=np.stack([rgba for rgba, _ in seen]))
+    return seen
+
+
+def visible_errors(images, reference, covered, page_path, cameras, folder, truth):
+    """Per image key, (against the path-traced truth, against the reference page's render):
+    relative RMSE over covered pixels of its render from ``cameras`` (the lightmap alone,
+    tests/view.py).  Pages Cycles baked with margin 0 are extended over all charts at once
+    first, as Zenith's gutters are."""
+    import numpy as np
+
+    import view
+    from zenith.kernels import post
+
+    def extended(page):
+        return post.dilate(np.where(covered[..., None], page, 0).astype(np.float32), covered, 4)[0]
+
+    zenith_page = view.swap_lightmap_page(page_path, extended(reference))
+    target = view.lightmap_views(cameras, folder, "reference", normals=False, resolution=VIEW_RESOLUTION)
+    out = {}
+    for key, (image, zenith_image) in images.items():
+        view.swap_lightmap_page(page_path, image if zenith_image else extended(image))
+        seen = view.lightmap_views(cameras, folder, "candidate", normals=False, resolution=VIEW_RESOLUTION)
+        masks = view.covered([seen, target, truth])
+        out[key] = (view.relative_rmse(seen, truth, masks)[0], view.relative_rmse(seen, target, masks)[0])
+    view.swap_lightmap_page(page_path, zenith_page[..., :3])
+    bpy_scene().zenith.show_baked = False
+    return out
+
+
+def bpy_scene():
+    import bpy
+
+    return bpy.context.scene
 
 
 def material_inputs(objects):
@@ -175,6 +247,7 @@ def main():
     p.add_argument("--scenes", default="cornell,window,level")
     p.add_argument("--bounces", type=int, default=3)
     p.add_argument("--reference", default="4096", help="samples, or scene=samples,... (others 4096)")
+    p.add_argument("--truth-samples", type=int, default=2048, help="samples of the path-traced views")
     p.add_argument("--references-only", action="store_true",
                    help="make the missing references (one draft bake each lays out the UVs) and stop")
     p.add_argument("--repeats", type=int, default=3, help="runs of every timed bake, at most")
@@ -192,7 +265,8 @@ def main():
     import level as demo
 
     demo.load_zenith()
-    from scenes import cycles_diffuse_bake, erode, object_texels
+    import view
+    from scenes import cycles_diffuse_bake, object_texels
     from zenith.addon import writeback
     from zenith.addon.bake import BakeJob
 
@@ -226,7 +300,7 @@ def main():
             results[("zenith", preset)] = (page, seconds, report["phase_seconds"], runs)
         scene.zenith.show_baked = False
         height, width = page.shape[:2]
-        mask = erode(object_texels(objects, "Lightmap", width, height), 1)
+        mask = object_texels(objects, "Lightmap", width, height)  # every texel Cycles bakes
         uv = np.concatenate([np.array([l.uv[:] for l in o.data.uv_layers["Lightmap"].data]).ravel()
                              for o in objects])
         # The key holds everything the reference depends on: UVs, lights, materials, geometry.
@@ -275,6 +349,16 @@ def main():
 
             image, seconds, runs = timed(cycles_bake, args.repeats, args.repeat_seconds)
             results[("cycles", samples)] = (image, seconds, {}, runs)
+        visible = {}
+        if len(report["pages"]) == 1:
+            cameras = view.add_cameras(scene_views(name, objects))
+            view.show_only(objects)
+            truth = truth_views(cameras, out, args.truth_samples, args.bounces,
+                                f"{name}_{key}_{args.truth_samples}", cache)
+            visible = visible_errors({k: (v[0], k[0] == "zenith") for k, v in results.items()}, reference, mask,
+                                     os.path.join(out, "Scene_lightmap.1001.exr"), cameras, out, truth)
+        else:
+            print(f"{name}: {len(report['pages'])} pages; the view score reads one page only, left out")
         b = reference[mask]
         for (engine, setting), (image, seconds, phases, runs) in results.items():
             a = image[mask]
@@ -292,11 +376,16 @@ def main():
             noise98 = float(np.sqrt(np.mean((0.5 * (halves[0] - halves[1])[mask][core]) ** 2)) / b.mean())
             net98 = float(np.sqrt(max(rel98 ** 2 - noise98 ** 2, 0.0)))
             rows.append(dict(scene=name, engine=engine, setting=setting, seconds=seconds, rel_rmse=rel,
+                             view_rel_rmse=visible.get((engine, setting), (None, None))[0],
+                             view_rel_rmse_lightmap=visible.get((engine, setting), (None, None))[1],
                              rel_rmse_98=rel98, reference_noise_98=noise98, rel_rmse_98_net=net98,
                              reference_samples=reference_samples, texels=int(mask.sum()),
                              triangles=triangle_count, phases=phases, runs=runs))
             print(f"{name:8s} {engine:6s} {str(setting):10s} {seconds:8.2f} s (median of {len(runs)})  "
-                  f"rel RMSE {rel:.4f}  best 98% {rel98:.4f}  net of the reference's noise {net98:.4f}", flush=True)
+                  f"view: vs truth {visible.get((engine, setting), (np.nan,) * 2)[0]:.4f}, "
+                  f"vs the reference lightmap {visible.get((engine, setting), (np.nan,) * 2)[1]:.4f}  "
+                  f"texels: all {rel:.4f}  "
+                  f"best 98% {rel98:.4f} (net of the reference's noise {net98:.4f})", flush=True)
         for r in rows:
             if r["scene"] == name:
                 r["reference_noise"] = reference_noise
@@ -314,30 +403,37 @@ def main():
     plot(rows, os.path.join(ROOT, "docs", "tradeoff.png"))
 
 
-def equal_error_speedup(rows, error="rel_rmse_98"):
-    """Per scene: Cycles' seconds to reach each Zenith preset's error (log-log interpolation) / Zenith's.
-    error: the row's error to compare, "rel_rmse_98" (raw) or "rel_rmse_98_net" (net of the
-    reference's noise)."""
+def equal_error_speedup(rows, error="view_rel_rmse"):
+    """Per scene and preset: (Cycles' seconds to reach the Zenith preset's error over Zenith's,
+    how), by log-log interpolation along Cycles' measured curve.  how: "=" interpolated; ">"
+    Cycles' best count does not reach the error (the ratio is a lower bound: its last
+    count's seconds); "<" Zenith's error is above Cycles' first count (an upper bound).
+    error: the row's error to compare: "view_rel_rmse" (what cameras see, against the path
+    traced truth), "view_rel_rmse_lightmap" (against the reference lightmap's render),
+    "rel_rmse" (all texels), "rel_rmse_98" (the best 98% of texels) or "rel_rmse_98_net"
+    (that, net of the reference's noise)."""
     import numpy as np
 
     out = {}
     for scene in sorted({r["scene"] for r in rows}):
-        cyc = sorted([r for r in rows if r["scene"] == scene and r["engine"] == "cycles" and r.get(error, 0) > 0],
+        cyc = sorted([r for r in rows if r["scene"] == scene and r["engine"] == "cycles" and (r.get(error) or 0) > 0],
                      key=lambda r: r["seconds"])
-        zen = [r for r in rows if r["scene"] == scene and r["engine"] == "zenith" and r.get(error, 0) > 0]
+        zen = [r for r in rows if r["scene"] == scene and r["engine"] == "zenith" and (r.get(error) or 0) > 0]
         if len(cyc) < 2:
             continue
-        ct = np.log([r["seconds"] for r in cyc])
-        ce = np.log([max(r[error], 1e-6) for r in cyc])
+        seconds = np.array([r["seconds"] for r in cyc])
+        errors = np.array([r[error] for r in cyc])
+        best = np.minimum.accumulate(errors)  # Cycles' error so far, as its time grows
         for z in zen:
-            e = np.log(z[error])
-            # Cycles' error falls with time; extrapolate along its last segment when needed.
-            order = np.argsort(-ce)
-            t = np.interp(e, ce[order][::-1], ct[order][::-1], left=np.nan, right=np.nan)
-            if np.isnan(t):
-                slope = (ct[-1] - ct[-2]) / (ce[-1] - ce[-2])
-                t = ct[-1] + (e - ce[-1]) * slope if e < ce[-1] else ct[0] + (e - ce[0]) * slope
-            out[(scene, z["setting"])] = float(np.exp(t) / z["seconds"])
+            e = z[error]
+            if e < best[-1]:
+                out[(scene, z["setting"])] = (float(seconds[-1] / z["seconds"]), ">")
+            elif e >= errors[0]:
+                out[(scene, z["setting"])] = (float(seconds[0] / z["seconds"]), "<")
+            else:
+                k = int(np.flatnonzero(best <= e)[0])  # the first count at or below the error
+                t = np.interp(np.log(e), np.log([errors[k], errors[k - 1]]), np.log([seconds[k], seconds[k - 1]]))
+                out[(scene, z["setting"])] = (float(np.exp(t) / z["seconds"]), "=")
     return out
 
 
@@ -347,33 +443,39 @@ def plot(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    scenes = sorted({r["scene"] for r in rows})
-    fig, axes = plt.subplots(1, len(scenes), figsize=(4.2 * len(scenes), 3.6))
-    axes = [axes] if len(scenes) == 1 else axes
-    for ax, scene in zip(axes, scenes):
-        for engine, style in (("cycles", "o-"), ("zenith", "s-")):
-            pts = sorted([r for r in rows if r["scene"] == scene and r["engine"] == engine], key=lambda r: r["seconds"])
-            pts = [r for r in pts if r["rel_rmse_98"] > 0]
-            ax.loglog([r["seconds"] for r in pts], [r["rel_rmse_98"] for r in pts], style,
-                      label="Cycles bake" if engine == "cycles" else "Zenith")
-            for r in pts:
-                ax.annotate(str(r["setting"]), (r["seconds"], r["rel_rmse_98"]), fontsize=7,
-                            textcoords="offset points", xytext=(4, 4))
-        noise = [r["reference_noise"] for r in rows if r["scene"] == scene and "reference_noise" in r]
-        if noise:
-            ax.axhline(noise[0], color="gray", linestyle=":", linewidth=1, label="reference's own noise")
-        ax.set_title(scene)
-        ax.set_xlabel("seconds")
-        ax.set_ylabel("relative RMSE, best 98% of texels")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+    scenes = sorted({r["scene"] for r in rows if r.get("view_rel_rmse")})
+    fig, axes = plt.subplots(2, len(scenes), figsize=(4.2 * len(scenes), 7.0), squeeze=False)
+    for row, (error, label) in enumerate((("view_rel_rmse", "view error against the path trace"),
+                                          ("view_rel_rmse_lightmap", "view error against Cycles' converged lightmap"))):
+        for ax, scene in zip(axes[row], scenes):
+            for engine, style in (("cycles", "o-"), ("zenith", "s-")):
+                pts = sorted([r for r in rows if r["scene"] == scene and r["engine"] == engine and (r.get(error) or 0) > 0],
+                             key=lambda r: r["seconds"])
+                ax.loglog([r["seconds"] for r in pts], [r[error] for r in pts], style,
+                          label="Cycles bake" if engine == "cycles" else "Zenith")
+                for r in pts:
+                    ax.annotate(str(r["setting"]), (r["seconds"], r[error]), fontsize=7,
+                                textcoords="offset points", xytext=(4, 4))
+            ax.set_title(scene)
+            ax.set_xlabel("seconds")
+            ax.set_ylabel(label, fontsize=8)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     print(f"wrote {path}")
-    net = equal_error_speedup(rows, "rel_rmse_98_net")
+    others = {k: equal_error_speedup(rows, k) for k in ("view_rel_rmse_lightmap", "rel_rmse", "rel_rmse_98")}
+
+    def shown(value):
+        return "    n/a" if value is None else f"{'' if value[1] == '=' else value[1]}{value[0]:.1f}x".rjust(7)
+
+    print("Cycles' time over Zenith's at equal error ('>': Cycles at its most samples does not reach"
+          " Zenith's error; '<': Zenith's is above Cycles' at its fewest):")
+    print("scene    preset     vs truth  vs ref. lightmap  all texels  best 98%")
     for (scene, preset), speedup in equal_error_speedup(rows).items():
-        print(f"{scene:8s} {preset:10s} Cycles needs {speedup:6.1f}x Zenith's time for the same error "
-              f"({net.get((scene, preset), float('nan')):.1f}x net of the reference's noise)")
+        print(f"{scene:8s} {preset:10s} {shown(speedup)}  {shown(others['view_rel_rmse_lightmap'].get((scene, preset)))}"
+              f"          {shown(others['rel_rmse'].get((scene, preset)))}    "
+              f"{shown(others['rel_rmse_98'].get((scene, preset)))}")
 
 
 if __name__ == "__main__":

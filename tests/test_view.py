@@ -20,8 +20,8 @@ RESOLUTION = (96, 72)
 # lightmap at 1024): (Zenith vs truth, Zenith's pixels near edges vs truth, Zenith vs Cycles'
 # lightmap, Cycles' lightmap vs truth).  Bounds are about 1.5x Zenith's figures.
 MEASURED = {
-    "courtyard": (0.031, 0.041, 0.036, 0.047),
-    "room": (0.026, 0.032, 0.027, 0.035),
+    "courtyard": (0.030, 0.040, 0.032, 0.042),
+    "room": (0.025, 0.029, 0.025, 0.032),
 }
 
 
