@@ -497,10 +497,9 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
             reflect = {"albedo_per_triangle": np.concatenate([m.albedo[usable[id(m)]] for m in casters])}
         sky_light, transfer = skylight.static_sky_light(
             tracer, points, normals, geo, sky, rays=settings.sky_rays, rng=rng, interreflection=reflect,
-            cache_dir=cache_dir)
+            cache_dir=cache_dir, traced=not sky.prt)
         if not sky.prt:
             light = light + sky_light
-            transfer = None
         check_cancel()
 
     phases.begin("post")

@@ -116,7 +116,7 @@ def _shadowed_transfer(tracer, points, normals, geometric_normals, bands, rays, 
 
 
 def transfer_vectors(tracer, points, normals, geometric_normals, bands: int = 3, rays: int = 64, rng=None,
-                     interreflection=None) -> np.ndarray:
+                     interreflection=None, bounce_only: bool = False) -> np.ndarray:
     """Per-texel sky transfer vectors.
 
     tracer: raytrace.Tracer over the scene's occluders (world space, metres).
@@ -131,6 +131,8 @@ def transfer_vectors(tracer, points, normals, geometric_normals, bands: int = 3,
       'transfer_at' (optional): callable(points (H, 3), normals (H, 3), triangles (H,)) ->
           (H, L^2) shadowed transfer at the hit points, e.g. looked up from baked pages;
           by default it is traced here.
+    bounce_only: with interreflection, leave out the directly visible sky (its light traced
+    on its own, without SH: skylight.traced_sky_light).
     Returns (N, L^2) float32 without interreflection, (N, L^2, 3) float32 (one transfer per
     colour channel) with it. The estimators are in the module docstring.
     """
@@ -158,7 +160,7 @@ def transfer_vectors(tracer, points, normals, geometric_normals, bands: int = 3,
         else:
             at_hits = _shadowed_transfer(tracer, hit_points, hit_normals, hit_normals, bands, bounce_rays, rng)[0]
         rho = albedo[prim]
-        total = np.repeat(direct[:, :, None], 3, axis=2)
+        total = np.repeat(direct[:, :, None], 3, axis=2) * (0.0 if bounce_only else 1.0)
         for c in range(3):
             weighted = at_hits * rho[:, c:c + 1]
             for i in range(k):

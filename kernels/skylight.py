@@ -659,7 +659,8 @@ def sky_sh(spec: SkySpec, bands: int | None = None, cache_dir: str | None = None
 
 
 def static_sky_light(tracer, points, normals, geometric_normals, spec: SkySpec, bands: int | None = None,
-                     rays: int = 64, rng=None, interreflection=None, cache_dir: str | None = None):
+                     rays: int = 64, rng=None, interreflection=None, cache_dir: str | None = None,
+                     traced: bool = False):
     """E / pi (N, 3) float32 from the sky of spec at its one time, and the transfer it came from.
 
     tracer: raytrace.Tracer of the occluders. points (N, 3) world, metres; normals (N, 3) unit
@@ -668,12 +669,51 @@ def static_sky_light(tracer, points, normals, geometric_normals, spec: SkySpec, 
     texel; rng: numpy Generator (default seeded 0); interreflection: as prt.transfer_vectors.
     Returns (light (N, 3) float32 E / pi, transfer (N, bands^2) or (N, bands^2, 3) float32).
     E = dot(transfer, sky_sh(spec)) (Sloan, Kautz & Snyder 2002), so storing the transfer lets
-    any later sky relight the same texels with prt.sky_irradiance.
+    any later sky relight the same texels with prt.sky_irradiance.  traced: a sky that will not
+    be relit: its directly visible light is traced against the sky radiance itself (no SH
+    ringing or blur), SH carries only its interreflected bounce, and the transfer returned
+    is None.
     """
     bands = spec.bands if bands is None else int(bands)
+    rng = np.random.default_rng(0) if rng is None else rng
+    if traced:
+        light = traced_sky_light(tracer, points, normals, geometric_normals, spec, rays, rng, cache_dir)
+        if interreflection is not None:
+            bounce = prt.transfer_vectors(tracer, points, normals, geometric_normals, bands, rays, rng,
+                                          interreflection, bounce_only=True)
+            light = light + prt.sky_irradiance(bounce, sky_sh(spec, bands, cache_dir))
+        return light.astype(np.float32), None
     transfer = prt.transfer_vectors(tracer, points, normals, geometric_normals, bands, rays, rng, interreflection)
     light = prt.sky_irradiance(transfer, sky_sh(spec, bands, cache_dir))
     return light, transfer
+
+
+TRACED_SKY_RAYS_PER_CHUNK = 1 << 18
+
+
+def traced_sky_light(tracer, points, normals, geometric_normals, spec: SkySpec, rays: int, rng,
+                     cache_dir: str | None = None) -> np.ndarray:
+    """E / pi (N, 3) of the sky seen directly, by stratified cosine-weighted rays against its
+    radiance (pdf cos / pi, so E / pi is the mean of L V over the rays); directions below the
+    geometric horizon are blocked.  Chunks of texels bound the rays held at once."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, np.float64).reshape(-1, 3)
+    geo = np.asarray(geometric_normals, np.float64).reshape(-1, 3)
+    out = np.zeros((len(points), 3))
+    step = max(1, TRACED_SKY_RAYS_PER_CHUNK // max(int(rays), 1))
+    for start in range(0, len(points), step):
+        sl = slice(start, min(start + step, len(points)))
+        p, n, g = points[sl], normals[sl], geo[sl]
+        t, b = orthonormal_basis(n)
+        d = prt.stratified_disk_cosine_directions(len(p), rays, rng).astype(np.float64)
+        dirs = (d[..., 0:1] * t[:, None] + d[..., 1:2] * b[:, None] + d[..., 2:3] * n[:, None]).reshape(-1, 3)
+        above = (np.einsum("mrc,mc->mr", dirs.reshape(len(p), rays, 3), g) > 0.0).ravel()
+        origins = np.repeat(p + g * tracer.offset(p)[:, None].astype(np.float64), rays, axis=0)
+        escaped = np.flatnonzero(above & ~tracer.occluded(origins, dirs))
+        radiance = np.zeros((len(dirs), 3))
+        radiance[escaped] = np.clip(np.nan_to_num(sky_radiance(spec, dirs[escaped], cache_dir)), 0.0, None)
+        out[sl] = radiance.reshape(len(p), rays, 3).mean(axis=1)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

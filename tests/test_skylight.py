@@ -198,20 +198,6 @@ def texel_points(ob, uv_name, width, height):
     return cover.texel[keep], points, face[tri]
 
 
-def traced_sky_light(tracer, points, normals, spec, rays, rng):
-    """E / pi (N, 3) by cosine-weighted rays against the sky radiance itself (no SH): the
-    infinite-band limit of static_sky_light."""
-    t, s = orthonormal_basis(normals)
-    local = prt.stratified_disk_cosine_directions(len(points), rays, rng).astype(np.float64)
-    dirs = local[..., 0:1] * t[:, None] + local[..., 1:2] * s[:, None] + local[..., 2:3] * normals[:, None]
-    origins = np.repeat(points + normals * tracer.offset(points)[:, None], rays, axis=0)
-    flat = dirs.reshape(-1, 3)
-    escaped = ~tracer.occluded(origins, flat)
-    radiance = np.zeros((len(flat), 3))
-    radiance[escaped] = skylight.sky_radiance(spec, flat[escaped])
-    return radiance.reshape(len(points), rays, 3).mean(axis=1)  # pdf cos / pi: E / pi = mean of L V
-
-
 def parity_scene():
     """A 6 x 4 m floor, a wall along its north edge facing south, a 1 m box."""
     from scenes import box, diffuse_material, plane
@@ -283,7 +269,7 @@ def test_static_sky_light_matches_cycles_diffuse_bake_under_the_same_world_sky(z
     light, transfer = skylight.static_sky_light(tracer, points, normals, normals, spec, bands=top, rays=256,
                                                 rng=np.random.default_rng(1))
     prt_seconds = time.perf_counter() - t
-    traced = traced_sky_light(tracer, points, normals, spec, 256, np.random.default_rng(2))
+    traced = skylight.traced_sky_light(tracer, points, normals, normals, spec, 256, np.random.default_rng(2))
 
     def rel_rmse(a):
         return float(np.sqrt(np.mean((a - theirs) ** 2)) / np.mean(theirs))
