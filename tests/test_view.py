@@ -120,3 +120,35 @@ def test_no_light_crosses_the_walls_of_a_sealed_room(zenith, empty_scene, tmp_pa
     brightest = [float(rgba[..., :3].mean(axis=2)[rgba[..., 3] > 0.999].max()) / outside for rgba, _ in seen]
     print(f"{preset}, {thickness} m: brightest pixel per view, over the outside's {brightest}")
     assert max(brightest) < 0.01
+
+
+@pytest.mark.cycles
+def test_a_static_sky_is_seen_as_cycles_sees_it_without_sh_blur(zenith, empty_scene, tmp_path):
+    """The small room as an open courtyard lit only by a clear CIE sky (type 12, Paris, 21 June
+    16:00), preview, direct sky light: seen from three cameras, Zenith's bake against Cycles'
+    Diffuse bake lit by the World image Zenith writes.  The sky's direct light is traced
+    against its radiance, so the view error is no SH band limit's (measured 0.037 traced
+    against 0.084 through 3 bands, Cycles at 256 samples carrying noise of its own)."""
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import skylight
+
+    objects = small_room()
+    empty_scene.zenith.texel_density = 8.0
+    spec = skylight.SkySpec.from_time(48.85, 2.35, "2024-06-21 16:00", 2.0, kind="cie", cie_type=12,
+                                      table_sizes="draft")
+    report = BakeJob(bpy.context, "preview", str(tmp_path), bounces=0, sky=spec).run_blocking()
+    for ob in [o for o in empty_scene.objects if o.type == "LIGHT"]:  # Cycles sees the World sky only
+        bpy.data.objects.remove(ob)
+    width, height = report["pages"][0]
+    cameras = view.add_cameras(ROOM_VIEWS)
+    view.show_only(objects)
+    ours = view.lightmap_views(cameras, str(tmp_path), "zenith", normals=False, resolution=RESOLUTION)
+    reference = view.cycles_lightmap_pages(objects, "Lightmap", width, height, 256, 0, True)
+    view.swap_lightmap_page(str(tmp_path / "Scene_lightmap.1001.exr"), reference)
+    theirs = view.lightmap_views(cameras, str(tmp_path), "cycles", normals=False, resolution=RESOLUTION)
+    error, per_view = view.relative_rmse(ours, theirs, view.covered([ours, theirs]))
+    print(f"static CIE sky: view error against Cycles {error:.4f} (views {', '.join(f'{e:.4f}' for e in per_view)})")
+    assert error < 1.5 * SKY_MEASURED
+
+
+SKY_MEASURED = 0.037
