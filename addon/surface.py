@@ -13,6 +13,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from ..kernels.scene import BakeError
 from ..kernels.texels import rasterize, rasterize_centres
 
 COLOR_SAMPLES = 4  # Cycles samples per texel of a colour bake: anti-aliasing of the texture only
@@ -96,7 +97,12 @@ def _bake(kind, objects, image, uv_layer, passes=None):
         options = dict(type=kind, margin=0, use_clear=True, uv_layer=uv_layer)
         if passes:
             options["pass_filter"] = passes
-        bpy.ops.object.bake(**options)
+        try:
+            bpy.ops.object.bake(**options)
+        except RuntimeError as error:
+            names = ", ".join(ob.name for ob in objects[:3]) + (" ..." if len(objects) > 3 else "")
+            raise BakeError(f"Cycles could not evaluate the materials of {names}: "
+                            f"{str(error).strip().splitlines()[-1]}") from error
     finally:
         for tree, node in added:
             tree.nodes.remove(node)
@@ -188,13 +194,15 @@ def surface_colors(scene, objects, pages, page_sizes, uv_layer: str):
     """Per page, (albedo (H, W, 3), emission (H, W, 3), covered (H, W)) of ``objects`` (their
     lightmap UVs written, ``pages`` their page numbers) by Cycles' colour bakes, or None for a page
     none of them is on.  Each object's UVs are moved onto tile 1001 while its page bakes.
-    Objects with an empty material slot are left out (their socket values stand); the second
+    Objects with an empty material slot, or hidden from renders (Cycles cannot bake them), are
+    left out (their socket values stand); the second
     value returned is the set of the names of the objects baked."""
     out, baked = [None] * len(page_sizes), set()
     with _SceneState(scene):
         for page in sorted(set(pages)):
-            members = [ob for ob, p in zip(objects, pages) if p == page and ob.material_slots and all(
-                s.material is not None and s.material.node_tree is not None for s in ob.material_slots)]
+            members = [ob for ob, p in zip(objects, pages) if p == page and not ob.hide_render
+                       and ob.material_slots and all(s.material is not None and s.material.node_tree is not None
+                                                     for s in ob.material_slots)]
             if not members:
                 continue
             baked |= {ob.name for ob in members}

@@ -75,7 +75,12 @@ def test_a_textured_floor_bounces_its_texture_colour_onto_a_white_wall(zenith, e
     sun.data.angle = 0.0
     sun.rotation_euler = (math.radians(35), 0, 0)  # in the y-z plane: edge-on to the wall (x = 2)
     empty_scene.zenith.texel_density = 8.0
+    engine, nodes = empty_scene.render.engine, {n.name for n in floor.material_slots[0].material.node_tree.nodes}
     BakeJob(bpy.context, "preview", str(tmp_path), bounces=1).run_blocking()
+    # The colour bakes leave the user's scene as it was: only Zenith's own nodes are new.
+    assert empty_scene.render.engine == engine and "Zenith Surface Colour" not in bpy.data.images
+    added = {n.name for n in floor.material_slots[0].material.node_tree.nodes} - nodes
+    assert added and all(name.startswith("Zenith ") for name in added), added
     ours = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
     height, width = ours.shape[:2]
     empty_scene.zenith.show_baked = False
