@@ -292,11 +292,10 @@ def texel_values(pages_texels, pages) -> np.ndarray:
 def albedo_lookup(albedo_pages, pages_texels, lookup):
     """A LightmapLookup of the texels' albedo (pages_texels' order), or None without pages; its
     reads give pi x albedo, as they give E from E / pi.  lookup: the bake's lightmap lookup
-    maker, whose triangles' places it shares."""
+    maker (it keeps the triangles' places of its first lookup)."""
     if albedo_pages is None:
         return None
-    base = lookup(np.zeros((sum(int(e[4].sum()) for e in pages_texels), 3), np.float32), direct=False)
-    return base.with_pages(*_dilated_pages(pages_texels, texel_values(pages_texels, albedo_pages)))
+    return lookup(texel_values(pages_texels, albedo_pages), direct=False)
 
 
 def _dilated_pages(pages_texels, values):
