@@ -157,6 +157,17 @@ def rasterize(uv_px: np.ndarray, width: int, height: int) -> Coverage:
     return Coverage(width, height, texel[keep], tri[keep], bary[keep].astype(np.float32), score[keep] >= 0)
 
 
+def _barycentric_gradients(u: np.ndarray):
+    """(d bary / dx, d bary / dy), (N, 3) each, of triangles u (N, 3, 2) float64 on the page
+    (barycentrics are affine there); zero for a degenerate triangle."""
+    a, b, c = u[:, 0], u[:, 1], u[:, 2]
+    double_area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    inv = 1.0 / np.where(np.abs(double_area) > 1e-12, double_area, np.inf)
+    grad_x = np.stack([b[:, 1] - c[:, 1], c[:, 1] - a[:, 1], a[:, 1] - b[:, 1]], axis=1) * inv[:, None]
+    grad_y = np.stack([c[:, 0] - b[:, 0], a[:, 0] - c[:, 0], b[:, 0] - a[:, 0]], axis=1) * inv[:, None]
+    return grad_x, grad_y
+
+
 COVERED_GRID = 4  # points per side of a texel square that locate the part its triangle covers
 
 
@@ -171,11 +182,8 @@ def covered_centroids(uv_px: np.ndarray, cover: Coverage) -> np.ndarray:
     if len(border) == 0:
         return bary
     u = uv_px.astype(np.float64)[cover.triangle[border]]
-    a, b, c = u[:, 0], u[:, 1], u[:, 2]
-    double_area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    inv = 1.0 / np.where(np.abs(double_area) > 1e-12, double_area, np.inf)
-    grad_x = np.stack([b[:, 1] - c[:, 1], c[:, 1] - a[:, 1], a[:, 1] - b[:, 1]], axis=1) * inv[:, None]
-    grad_y = np.stack([c[:, 0] - b[:, 0], a[:, 0] - c[:, 0], b[:, 0] - a[:, 0]], axis=1) * inv[:, None]
+    a = u[:, 0]
+    grad_x, grad_y = _barycentric_gradients(u)
     texel = cover.texel[border]
     x0 = (texel % cover.width).astype(np.float64)
     y0 = (texel // cover.width).astype(np.float64)
@@ -303,12 +311,8 @@ def texel_footprint(uv_px: np.ndarray, positions_world: np.ndarray, cover: Cover
     positions_world: (T, 3, 3) world corners, metres; cover: ``rasterize`` of them."""
     u = uv_px.astype(np.float64)[cover.triangle]
     w = positions_world.astype(np.float64)[cover.triangle]
-    a, b, c = u[:, 0], u[:, 1], u[:, 2]
-    double_area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    inv = 1.0 / np.where(np.abs(double_area) > 1e-12, double_area, np.inf)
-    # Gradients of the edge functions (barycentrics are affine on the page).
-    grad_x = np.stack([b[:, 1] - c[:, 1], c[:, 1] - a[:, 1], a[:, 1] - b[:, 1]], axis=1) * inv[:, None]
-    grad_y = np.stack([c[:, 0] - b[:, 0], a[:, 0] - c[:, 0], b[:, 0] - a[:, 0]], axis=1) * inv[:, None]
+    a = u[:, 0]
+    grad_x, grad_y = _barycentric_gradients(u)
     centre = np.stack([cover.texel % cover.width + 0.5, cover.texel // cover.width + 0.5], axis=1)
     bary = (np.array([1.0, 0.0, 0.0]) + grad_x * (centre[:, :1] - a[:, :1]) + grad_y * (centre[:, 1:] - a[:, 1:]))
     step = np.stack([np.einsum("nk,nkc->nc", grad_x, w, optimize=True),
@@ -336,10 +340,10 @@ def fix_leaks(tracer, points, normals, face_normals, footprint, rng, directions:
     each texel's own triangle.  footprint: (N,) texel size, metres.
     Tangent rays of a texel's length look for back faces: a point under a wall
     (its texel straddles the wall's foot) moves to just in front of the back
-    face's owner.  A point whose every
-    tangent ray hits a back face is buried and invalid.  Returns
-    (points (N, 3), valid (N,) bool, moved (N,) bool, clear (N,) bool): clear where
-    no surface crosses the texel's footprint, so samples may spread over it.
+    face's owner.  A point whose every tangent ray hits a back face, or that lies under a
+    cap (``capped``), is buried and invalid.  Returns (points (N, 3), valid (N,) bool,
+    moved (N,) bool, clear (N,) bool): clear where no surface crosses the texel's footprint
+    and no cap reaches over it, so samples may spread over it.
     """
     n = len(points)
     if n == 0:

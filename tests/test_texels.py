@@ -183,3 +183,21 @@ def test_a_box_lit_from_above_keeps_its_top_face_light_out_to_the_rim():
     index, weight = post._bilinear_footprint(np.concatenate(points), width, height)
     read = (page.reshape(-1)[index] * weight).sum(axis=1)
     assert np.allclose(read, 3.0 / np.pi, rtol=0.01), (read.min(), read.max())
+
+
+def test_a_point_under_the_back_of_a_surface_just_above_it_is_capped():
+    """A lamp quad 0.1 mm under a ceiling, both facing down: ceiling points above the lamp are
+    capped (hidden: within 0.1 texel of the lamp's back), points beside it are not, and a
+    ceiling 10 cm above the lamp (over half a texel of 12.5 cm) is not capped either."""
+    def quad(z, half=0.5):
+        v = np.array([[-half, -half, z], [half, -half, z], [half, half, z], [-half, half, z]], float)
+        return v, np.array([[0, 2, 1], [0, 3, 2]])  # wound to face down (-z)
+
+    for gap, expect in ((1e-4, True), (0.1, False)):
+        v, f = quad(3.0 - gap)
+        tracer = Tracer(v, f)
+        assert tracer.face_normals[0, 2] < 0
+        points = np.array([[0.0, 0.0, 3.0], [0.2, -0.3, 3.0], [1.0, 0.0, 3.0]])
+        down = np.tile([0.0, 0.0, -1.0], (3, 1))
+        capped = texels.capped(tracer, points, down, np.full(3, 0.125))
+        assert capped.tolist() == [expect, expect, False], (gap, capped)
