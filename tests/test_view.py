@@ -152,3 +152,41 @@ def test_a_static_sky_is_seen_as_cycles_sees_it_without_sh_blur(zenith, empty_sc
 
 
 SKY_MEASURED = 0.037
+
+
+@pytest.mark.cycles
+def test_light_behind_a_flush_lamp_does_not_bleed_into_view(zenith, empty_scene, tmp_path):
+    """The Cornell box (published size in metres, bench/tradeoff.py) has its lamp 0.1 mm under
+    the ceiling: the ceiling behind it is lit by the lamp's back, which no camera sees.  Those
+    texels are buried (a surface less than 0.1 texel over them, facing away), so bilinear
+    filtering does not draw a bright ring around the lamp: from the front, preview, against a
+    path trace, Zenith's view error stays far under Cycles' lightmap of the same UVs, which
+    keeps the hidden light (measured at 160 x 120 with a 256-sample truth: 0.065 against
+    0.447)."""
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent.parent / "bench"))
+    from tradeoff import VIEWS, cornell_box
+
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    objects, density = cornell_box()
+    empty_scene.zenith.texel_density = density
+    report = BakeJob(bpy.context, "preview", str(tmp_path), bounces=3).run_blocking()
+    width, height = report["pages"][0]
+    cameras = view.add_cameras(VIEWS["cornell"][:1])
+    view.show_only(objects)
+    ours = view.lightmap_views(cameras, str(tmp_path), "zenith", normals=False, resolution=CORNELL_RESOLUTION)
+    truth = view.truth_views(cameras, str(tmp_path), 256, 3, resolution=CORNELL_RESOLUTION)
+    reference = view.cycles_lightmap_pages(objects, "Lightmap", width, height, 256, 3, False)
+    view.swap_lightmap_page(str(tmp_path / "Scene_lightmap.1001.exr"), reference)
+    theirs = view.lightmap_views(cameras, str(tmp_path), "cycles", normals=False, resolution=CORNELL_RESOLUTION)
+    masks = view.covered([ours, theirs, truth])
+    error, _ = view.relative_rmse(ours, truth, masks)
+    cycles_error, _ = view.relative_rmse(theirs, truth, masks)
+    print(f"Cornell box from the front: Zenith vs truth {error:.4f}, Cycles' lightmap vs truth {cycles_error:.4f}")
+    assert error < 1.5 * CORNELL_MEASURED and error < 0.5 * cycles_error
+
+
+CORNELL_MEASURED = 0.065
+CORNELL_RESOLUTION = (160, 120)
