@@ -191,31 +191,21 @@ def visible_errors(images, reference, covered, page_path, cameras, folder, truth
     relative RMSE over covered pixels of its render from ``cameras`` (the lightmap alone,
     tests/view.py).  Pages Cycles baked with margin 0 are extended over all charts at once
     first, as Zenith's gutters are."""
-    import numpy as np
+    import bpy
 
     import view
-    from zenith.kernels import post
 
-    def extended(page):
-        return post.dilate(np.where(covered[..., None], page, 0).astype(np.float32), covered, 4)[0]
-
-    zenith_page = view.swap_lightmap_page(page_path, extended(reference))
+    zenith_page = view.swap_lightmap_page(page_path, view.extend_over_charts(reference, covered))
     target = view.lightmap_views(cameras, folder, "reference", normals=False, resolution=VIEW_RESOLUTION)
     out = {}
     for key, (image, zenith_image) in images.items():
-        view.swap_lightmap_page(page_path, image if zenith_image else extended(image))
+        view.swap_lightmap_page(page_path, image if zenith_image else view.extend_over_charts(image, covered))
         seen = view.lightmap_views(cameras, folder, "candidate", normals=False, resolution=VIEW_RESOLUTION)
         masks = view.covered([seen, target, truth])
         out[key] = (view.relative_rmse(seen, truth, masks)[0], view.relative_rmse(seen, target, masks)[0])
     view.swap_lightmap_page(page_path, zenith_page[..., :3])
-    bpy_scene().zenith.show_baked = False
+    bpy.context.scene.zenith.show_baked = False
     return out
-
-
-def bpy_scene():
-    import bpy
-
-    return bpy.context.scene
 
 
 def material_inputs(objects):

@@ -85,7 +85,6 @@ def usable_triangles(mesh: MeshSnapshot) -> np.ndarray:
 
 LOOKUP_CONTRAST = 0.5  # a hit reads the lightmap where its texels lie within 2x of each other
 LOOKUP_CHUNK = 1 << 16  # hits per chunk of a lookup (chunks run on every core at once)
-LOOKUP_DILATION = 2  # texels a lookup page is grown by, so hits by a chart border find values
 
 
 class LightmapLookup:
@@ -260,7 +259,11 @@ def lightmap_lookup(tracer, casters, targets, usable, pages_texels, values, like
     """Pages of texel values (N, 3 F), dilated by two texels, and, per ray-scene triangle,
     where it lies on them: for gather hits to read (LightmapLookup).  like: an earlier lookup
     of the same bake, whose triangles' places are kept (only the values are new)."""
-    pages, covered = _dilated_pages(pages_texels, values)
+    pages, covered = [], []
+    for image, mask in page_images(pages_texels, values):
+        image, mask = post.dilate(image, mask, 2)
+        pages.append(image)
+        covered.append(mask)
     if like is not None:
         return like.with_pages(pages, covered)
     count = len(tracer.triangles)
@@ -296,16 +299,6 @@ def albedo_lookup(albedo_pages, pages_texels, lookup):
     if albedo_pages is None:
         return None
     return lookup(texel_values(pages_texels, albedo_pages), direct=False)
-
-
-def _dilated_pages(pages_texels, values):
-    """Pages of texel values (N, C), dilated by two texels, and their coverage: (pages, covered)."""
-    pages, covered = [], []
-    for image, mask in page_images(pages_texels, values):
-        image, mask = post.dilate(image, mask, LOOKUP_DILATION)
-        pages.append(image)
-        covered.append(mask)
-    return pages, covered
 
 
 def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,

@@ -63,6 +63,19 @@ def _chunks(n: int, rays: int, coefficients: int):
     return [(s, min(s + per, n)) for s in range(0, n, per)]
 
 
+def cosine_rays(tracer, points, normals, geometric_normals, rays: int, rng):
+    """Stratified cosine-weighted rays about each point's shading normal (pdf cos / pi):
+    (origins (M R, 3) lifted off the surface, directions (M R, 3), above (M R,) bool: the
+    direction lies above the geometric horizon), texel-major.  points, normals,
+    geometric_normals: (M, 3) float64."""
+    t, b = orthonormal_basis(normals)
+    d = stratified_disk_cosine_directions(len(points), rays, rng).astype(np.float64)
+    dirs = d[..., 0:1] * t[:, None] + d[..., 1:2] * b[:, None] + d[..., 2:3] * normals[:, None]
+    above = np.einsum("mrc,mc->mr", dirs, geometric_normals) > 0.0
+    origin = points + geometric_normals * tracer.offset(points)[:, None].astype(np.float64)
+    return np.repeat(origin, rays, axis=0), dirs.reshape(-1, 3), above.ravel()
+
+
 def _shadowed_transfer(tracer, points, normals, geometric_normals, bands, rays, rng, keep_hits=False):
     """T (N, bands^2) float64 by the cosine-weighted estimator; with keep_hits also the rays
     that hit geometry: (texel index (H,) int64, hit point (H, 3) float64, face normal turned
@@ -84,24 +97,18 @@ def _shadowed_transfer(tracer, points, normals, geometric_normals, bands, rays, 
         nrm = np.asarray(normals[start:stop], np.float64)
         geo = np.asarray(geometric_normals[start:stop], np.float64)
         m = len(p)
-        t, b = orthonormal_basis(nrm)
-        d = stratified_disk_cosine_directions(m, rays, local).astype(np.float64)
-        dirs = d[..., 0:1] * t[:, None] + d[..., 1:2] * b[:, None] + d[..., 2:3] * nrm[:, None]
-        above = np.einsum("mrc,mc->mr", dirs, geo) > 0.0
-        origin = p + geo * tracer.offset(p)[:, None].astype(np.float64)
-        origins = np.repeat(origin, rays, axis=0)
-        flat = dirs.reshape(-1, 3)
+        origins, flat, above = cosine_rays(tracer, p, nrm, geo, rays, local)
         if keep_hits:
             dist, prim = tracer.intersect(origins, flat, serial=True)
-            hit = (prim >= 0) & above.ravel()
-            escaped = (prim < 0) & above.ravel()
+            hit = (prim >= 0) & above
+            escaped = (prim < 0) & above
             idx = np.nonzero(hit)[0]
             face = tracer.face_normals[prim[idx]].astype(np.float64)
             face = np.where((np.einsum("hc,hc->h", face, flat[idx]) > 0.0)[:, None], -face, face)
             hits[j] = (start + idx // rays, origins[idx] + flat[idx] * dist[idx, None].astype(np.float64),
                        face, prim[idx].astype(np.int64))
         else:
-            escaped = ~tracer.occluded(origins, flat, serial=True) & above.ravel()
+            escaped = ~tracer.occluded(origins, flat, serial=True) & above
         basis = sh.sh_basis(flat[escaped], bands)
         texel = np.nonzero(escaped)[0] // rays  # chunk-local texel of each escaped ray
         for c in range(k):
@@ -160,7 +167,7 @@ def transfer_vectors(tracer, points, normals, geometric_normals, bands: int = 3,
         else:
             at_hits = _shadowed_transfer(tracer, hit_points, hit_normals, hit_normals, bands, bounce_rays, rng)[0]
         rho = albedo[prim]
-        total = np.repeat(direct[:, :, None], 3, axis=2) * (0.0 if bounce_only else 1.0)
+        total = np.zeros((m, k, 3)) if bounce_only else np.repeat(direct[:, :, None], 3, axis=2)
         for c in range(3):
             weighted = at_hits * rho[:, c:c + 1]
             for i in range(k):

@@ -703,16 +703,11 @@ def traced_sky_light(tracer, points, normals, geometric_normals, spec: SkySpec, 
     step = max(1, TRACED_SKY_RAYS_PER_CHUNK // max(int(rays), 1))
     for start in range(0, len(points), step):
         sl = slice(start, min(start + step, len(points)))
-        p, n, g = points[sl], normals[sl], geo[sl]
-        t, b = orthonormal_basis(n)
-        d = prt.stratified_disk_cosine_directions(len(p), rays, rng).astype(np.float64)
-        dirs = (d[..., 0:1] * t[:, None] + d[..., 1:2] * b[:, None] + d[..., 2:3] * n[:, None]).reshape(-1, 3)
-        above = (np.einsum("mrc,mc->mr", dirs.reshape(len(p), rays, 3), g) > 0.0).ravel()
-        origins = np.repeat(p + g * tracer.offset(p)[:, None].astype(np.float64), rays, axis=0)
+        origins, dirs, above = prt.cosine_rays(tracer, points[sl], normals[sl], geo[sl], rays, rng)
         escaped = np.flatnonzero(above & ~tracer.occluded(origins, dirs))
         radiance = np.zeros((len(dirs), 3))
         radiance[escaped] = np.clip(np.nan_to_num(sky_radiance(spec, dirs[escaped], cache_dir)), 0.0, None)
-        out[sl] = radiance.reshape(len(p), rays, 3).mean(axis=1)
+        out[sl] = radiance.reshape(-1, rays, 3).mean(axis=1)
     return out
 
 

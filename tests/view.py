@@ -19,7 +19,7 @@ import bpy
 import numpy as np
 
 from kernels import post
-from scenes import cycles_diffuse_bake, object_texels
+from scenes import cycles_diffuse_bake, erode, object_texels
 
 def add_cameras(views, lens=24.0):
     """Camera objects at ``views``: [(location, target), ...] in metres."""
@@ -160,9 +160,13 @@ def cycles_lightmap_pages(objects, uv_name, width, height, samples, bounces, dir
     bpy.context.scene.zenith.show_baked = False
     baked = cycles_diffuse_bake(objects, uv_name, width, height, samples=samples, direct_only=direct_only,
                                 bounces=bounces)[..., :3]
-    covered = object_texels(objects, uv_name, width, height)
-    filled, _ = post.dilate(np.where(covered[..., None], baked, 0).astype(np.float32), covered, margin)
-    return filled
+    return extend_over_charts(baked, object_texels(objects, uv_name, width, height), margin)
+
+
+def extend_over_charts(page, covered, margin=4):
+    """A page Cycles baked with margin 0 (only ``covered`` (H, W) texels hold values), grown
+    ``margin`` rings over all charts at once, as Zenith's gutters are: (H, W, 3) float32."""
+    return post.dilate(np.where(covered[..., None], page, 0).astype(np.float32), covered, margin)[0]
 
 
 def swap_lightmap_page(path, pixels):
@@ -180,14 +184,7 @@ def covered(views):
     """(H, W) bool per view: pixels whose alpha is one in every render given, and in their
     8 neighbours' too, so no pixel mixes in a little of an unscored emitter beside it (the
     renders' anti-aliasing differs: a lamp 300 times as bright as the room weighs in)."""
-    masks = []
-    for group in zip(*views):
-        mask = np.all([v[0][..., 3] > 0.999 for v in group], axis=0)
-        h, w = mask.shape
-        padded = np.pad(mask, 1)
-        masks.append(np.all([padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
-                             for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0))
-    return masks
+    return [erode(np.all([v[0][..., 3] > 0.999 for v in group], axis=0), 1) for group in zip(*views)]
 
 
 def relative_rmse(ours, theirs, masks):
