@@ -120,3 +120,54 @@ def test_a_textured_emitter_lights_the_room_with_its_texture_s_power(zenith, emp
     ratio = float(ours[mask].mean() / theirs[mask].mean())
     print(f"the room's direct light from the textured panel, Zenith / Cycles: {ratio:.4f}")
     assert abs(ratio - 1) < 0.03
+
+
+# Measured here (8 texels/m, 825 wall texels): relative RMSE against the closed form, and what
+# is left of it after a quadratic fit over the wall (the cluster-scale pattern).  Cycles' own
+# bake of the same UVs reads 0.047 / 0.017 / 0.011 at 64 / 256 / 1024 samples on the 706 texels
+# whose centres lie inside a triangle.
+WALL_MEASURED = {"draft": (0.022, 0.0167), "preview": (0.0156, 0.0152), "production": (0.0102, 0.0094)}
+
+
+@pytest.mark.parametrize("preset", ["draft", "preview", "production"])
+def test_a_wall_lit_only_by_the_floor_s_bounce_matches_the_closed_form_with_a_bounded_cluster_pattern(zenith, empty_scene, tmp_path, preset):
+    """A 4 x 3 m wall standing on a 20 x 20 m floor of albedo 0.8 under a sun at the zenith:
+    the wall sees no sunlight, only the floor's first bounce, whose value per texel is the
+    closed form rho E_sun / pi x the floor's form factor (Lambert's edge sum, clipped at the
+    wall's plane).  Scored over every texel the wall's triangles hold, the row along its foot
+    included, and again after a quadratic fit over the wall takes out any slow trend: what is
+    left is the blotches a gather's interpolation between noisy cluster records leaves.  At
+    production they are at the noise of Cycles' 1024-sample bake."""
+    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from kernels.direct import projected_solid_angle
+    from scenes import diffuse_material, plane
+    from test_skylight import texel_points
+
+    rho, strength = 0.8, 3.0
+    floor = plane("Floor", (20, 20), (0, 0, 0), material=diffuse_material("Floor", (rho,) * 3))
+    wall = plane("Wall", (4, 3), (0, 0, 1.5), rotation=(math.pi / 2, 0, 0), material=diffuse_material("Wall"))
+    sun = add_light("SUN")
+    sun.data.energy, sun.data.angle, sun.data.color = strength, 0.0, (1, 1, 1)
+    sun.rotation_euler = (0, 0, 0)  # straight down: edge-on to the wall
+    empty_scene.zenith.texel_density = 8.0
+    BakeJob(bpy.context, preset, str(tmp_path), bounces=1).run_blocking()
+    ours = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., 0]
+    height, width = ours.shape
+    texel, points, normals = texel_points(wall, "Lightmap", width, height)
+    corners = np.array([[[-10, -10, 0], [10, -10, 0], [10, 10, 0], [-10, 10, 0]]], np.float64)
+    points[:, 2] = np.maximum(points[:, 2], 1e-4)  # the foot's row, whose centres lie on the floor: its limit
+    truth = rho * strength / math.pi * projected_solid_angle(points, normals, corners)[:, 0] / math.pi
+    ours = ours.ravel()[texel]
+    error = ours / truth - 1
+    rel = float(np.sqrt(np.mean((ours - truth) ** 2)) / truth.mean())
+    x, z = points[:, 0], points[:, 2]
+    trend = np.stack([np.ones_like(x), x, z, x * x, z * z, x * z], axis=1)
+    fit, *_ = np.linalg.lstsq(trend, error, rcond=None)
+    pattern = float(np.sqrt(np.mean((error - trend @ fit) ** 2)))
+    print(f"{preset}: {len(texel)} wall texels, mean {ours.mean() / truth.mean():.4f} of the closed form, "
+          f"relative RMSE {rel:.4f}, pattern after a smooth fit {pattern:.4f}")
+    assert len(texel) > 600
+    assert abs(ours.mean() / truth.mean() - 1) < 0.01
+    assert rel < 1.5 * WALL_MEASURED[preset][0]
+    assert pattern < 1.5 * WALL_MEASURED[preset][1]

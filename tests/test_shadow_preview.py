@@ -5,7 +5,7 @@ import math
 import bpy
 import numpy as np
 
-from scenes import add_light, box, cycles_diffuse_bake, diffuse_material, erode, object_texels, plane
+from scenes import add_light, box, cycles_diffuse_bake, diffuse_material, object_texels, plane
 
 
 def test_evsm_preview_in_materials_matches_ray_traced_sun_light(zenith, empty_scene, tmp_path):
@@ -25,7 +25,7 @@ def test_evsm_preview_in_materials_matches_ray_traced_sun_light(zenith, empty_sc
     assert bpy.ops.zenith.shadow_preview(output=str(tmp_path)) == {"FINISHED"}
     h, w = lightmap.shape
     emitted = cycles_diffuse_bake([floor], "Lightmap", w, h, samples=1, bake_type="EMIT")
-    mask = erode(object_texels([floor], "Lightmap", w, h), 1)
+    mask = object_texels([floor], "Lightmap", w, h)  # every texel Cycles bakes, borders included
     preview = emitted[..., 0][mask] / albedo
     rays = lightmap[mask]
     rel = np.sqrt(np.mean((preview - rays) ** 2)) / rays.mean()
@@ -34,7 +34,8 @@ def test_evsm_preview_in_materials_matches_ray_traced_sun_light(zenith, empty_sc
     print(f"preview vs rays: relative RMSE {rel:.4f}, texels lit/shadowed differently {wrong:.4f}")
     assert shadowed.sum() > 50
     assert np.median(preview[shadowed]) < 0.05 * rays.max()
-    # Measured 0.0062 (8 texels/m, 2048 map); no texel lit by one and shadowed by the other.
+    # Measured 0.0058 over every floor texel (8 texels/m, 2048 map); no texel lit by one and
+    # shadowed by the other.
     assert rel < 0.02 and wrong == 0
     # Clear removes the preview too and restores the material.
     bpy.ops.zenith.clear()

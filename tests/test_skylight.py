@@ -210,22 +210,23 @@ def parity_scene():
 
 
 # Measured (bpy 5.0.1, Cycles CPU 128 samples, 2 cores; CIE 12 at Paris 2024-06-21 16:00 CEST,
-# sun elevation 54.3, azimuth 236.1; 3,708 texels inside charts, borders eroded by one texel;
-# PRT 256 rays): relative RMSE against Cycles per SH bands L (mean ratio Zenith / Cycles)
-#   1: 0.681 (0.575)   2: 0.113 (0.962)   3: 0.0625 (0.996)   4: 0.0390 (0.999)
-#   5: 0.0375 (1.000)  6: 0.0342 (1.001)  8: 0.0325 (1.001)
-# and the sky traced without SH (the infinite-band limit) 0.0316 (1.000): that floor is the Monte
-# Carlo noise of both bakes, so 3 bands add ~5.4% of their own (sqrt(e^2 - floor^2)), 5 bands ~2%.
+# sun elevation 54.3, azimuth 236.1; all 4,224 texels whose centres lie inside a triangle, chart
+# borders included; PRT 256 rays): relative RMSE against Cycles per SH bands L (mean ratio
+# Zenith / Cycles)
+#   1: 0.687 (0.577)   2: 0.118 (0.960)   3: 0.0648 (0.994)   4: 0.0402 (0.998)
+#   5: 0.0390 (0.999)  6: 0.0352 (0.999)  8: 0.0333 (1.000)
+# and the sky traced without SH (the infinite-band limit) 0.0320 (1.000): that floor is the Monte
+# Carlo noise of both bakes, so 3 bands add ~5.6% of their own (sqrt(e^2 - floor^2)), 5 bands ~2%.
 # Bounds are ~1.35x the measurement.
 BANDS_REPORTED = (1, 2, 3, 4, 5, 6, 8)
-PARITY_BOUNDS = {3: 0.085, 4: 0.053, 5: 0.051, 8: 0.045}
+PARITY_BOUNDS = {3: 0.088, 4: 0.055, 5: 0.053, 8: 0.045}
 
 
 @pytest.mark.cycles
 def test_static_sky_light_matches_cycles_diffuse_bake_under_the_same_world_sky(zenith, empty_scene, tmp_path):
     import bpy
 
-    from scenes import cycles_diffuse_bake, erode
+    from scenes import cycles_diffuse_bake
 
     spec = skylight.SkySpec.from_time(48.85, 2.35, "2024-06-21 16:00", 2.0, kind="cie", cie_type=12, **DRAFT)
     objects = parity_scene()
@@ -253,16 +254,12 @@ def test_static_sky_light_matches_cycles_diffuse_bake_under_the_same_world_sky(z
     for ob, width, height in objects:
         texel, p, n = texel_points(ob, "UVMap", width, height)
         baked = cycles_diffuse_bake([ob], "UVMap", width, height, samples=128, direct_only=True)[..., :3]
-        mask = np.zeros(width * height, bool)
-        mask[texel] = True
-        mask = erode(mask.reshape(height, width), 1).ravel()
-        keep = mask[texel]
-        theirs.append(baked.reshape(-1, 3)[texel[keep]])
-        points.append(p[keep])
-        normals.append(n[keep])
+        theirs.append(baked.reshape(-1, 3)[texel])  # every texel whose centre is inside a triangle
+        points.append(p)
+        normals.append(n)
     cycles_seconds = time.perf_counter() - t
     theirs, points, normals = np.concatenate(theirs), np.concatenate(points), np.concatenate(normals)
-    assert len(points) > 2500
+    assert len(points) > 4000
 
     top = max(BANDS_REPORTED)
     t = time.perf_counter()
@@ -379,7 +376,7 @@ def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenit
     from bl_ext.user_default.zenith.addon import skylight as sky_addon
     from bl_ext.user_default.zenith.addon import writeback
     from bl_ext.user_default.zenith.kernels import skylight as installed
-    from scenes import cycles_diffuse_bake, erode
+    from scenes import cycles_diffuse_bake
 
     scene = empty_scene
     albedo = np.array([0.8, 0.5, 0.3])
@@ -437,9 +434,8 @@ def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenit
         per_frame_ms = (time.perf_counter() - t) / 20 * 1e3
     finally:
         sky_addon.unregister_time_handler()
-    inner = erode(np.ones((size, size), bool), 1).ravel()
-    for baked, ours in results:
-        rel = np.sqrt(np.mean((baked[inner] - ours[inner]) ** 2)) / ours[inner].mean()
+    for baked, ours in results:  # every texel of the page
+        rel = np.sqrt(np.mean((baked - ours) ** 2)) / ours.mean()
         print(f"{'interreflected' if coloured else 'shadowed'}: node group vs numpy relative RMSE {rel:.2e}, "
               f"relight {per_frame_ms:.2f} ms per time change")
         assert rel < 1e-3  # measured 2.5e-4 to 3e-4: Cycles' jitter inside texels at the box's shadow edge
