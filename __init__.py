@@ -1,4 +1,4 @@
-"""Zenith: a lightmap baker for Blender (register/unregister only)."""
+"""Zenith: a lightmap baker for Blender (register/unregister, and the glTF exporter's hook)."""
 
 
 def register():
@@ -11,3 +11,12 @@ def unregister():
     from . import addon
 
     addon.unregister()
+
+
+def __getattr__(name):
+    # Blender's glTF exporter looks up glTF2ExportUserExtension on each enabled add-on's module.
+    if name == "glTF2ExportUserExtension":
+        from .addon.gltf import GltfLightmaps
+
+        return GltfLightmaps
+    raise AttributeError(name)

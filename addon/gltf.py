@@ -1,0 +1,185 @@
+"""A baked level out of Blender through Blender's own glTF exporter (io_scene_gltf2).
+
+The exporter finds ``GltfLightmaps`` as the extension's ``glTF2ExportUserExtension``.  While it
+exports, every material's output shows the user's own surface (Zenith's lightmap mix is
+unplugged, and plugged back after), and each baked object's materials carry ``MOZ_lightmap``,
+Mozilla Hubs' lightmap extension: {"index": texture, "texCoord": the TEXCOORD of the Lightmap
+UV map, "intensity": pi x the texture's scale, "extras": {"encoding", "range", and with "hdr"
+the bufferView of a Radiance .hdr of the page}}, so that a client which reads a lightmap as
+irradiance (three.js) shows albedo x lightmap, as Cycles does.  With "hdr" and "srgb" the
+index texture is sRGB of page / range, which any client shows (clipped at nothing, but with 8
+bits); with "rgbm" it is RGBM, which a client decodes with the range.  Pages become separate textures
+(glTF has no UDIM); a material on several pages is exported once per page.  Lightmap UVs keep
+their page offset: the page textures repeat along U, so u + k reads page k at u.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import tempfile
+
+import bpy
+import numpy as np
+
+from ..kernels import hdr
+from . import writeback
+
+LINEAR, REPEAT, CLAMP_TO_EDGE = 9729, 10497, 33071  # glTF sampler enums (WebGL's)
+DEFAULT_ENCODING = "hdr"
+_unplugged = []  # (tree, mix, surface socket) while an export runs
+
+
+def unplug_lightmaps() -> int:
+    """Connect each material output to the user's own shader behind Zenith's mix; returns how
+    many were changed.  ``plug_lightmaps`` undoes it."""
+    for mat in bpy.data.materials:
+        tree = mat.node_tree
+        mix = tree.nodes.get(writeback.NODE_PREFIX + "Mix") if tree is not None else None
+        if mix is None or not mix.outputs["Shader"].links:
+            continue
+        surface = mix.outputs["Shader"].links[0].to_socket
+        original = writeback.original_shader(mix.outputs["Shader"])
+        if original is None:
+            tree.links.remove(mix.outputs["Shader"].links[0])
+        else:
+            tree.links.new(original, surface)
+        _unplugged.append((tree, mix, surface))
+    return len(_unplugged)
+
+
+def plug_lightmaps() -> None:
+    """Put back every mix ``unplug_lightmaps`` took out."""
+    while _unplugged:
+        tree, mix, surface = _unplugged.pop()
+        tree.links.new(mix.outputs["Shader"], surface)
+
+
+def _plug_later():
+    plug_lightmaps()
+    return None
+
+
+def lightmap_pages() -> dict[int, np.ndarray]:
+    """Page -> (H, W, 3) float32 rows from the top, read from the EXR tiles of Zenith's
+    lightmap image; empty without a bake."""
+    image = bpy.data.images.get(writeback.IMAGE_NAME)
+    if image is None or image.source != "TILED":
+        return {}
+    pattern = bpy.path.abspath(image.filepath_raw)
+    pages = {}
+    for tile in image.tiles:
+        path = pattern.replace("<UDIM>", str(tile.number))
+        if os.path.exists(path):
+            pages[tile.number - 1001] = np.ascontiguousarray(writeback.read_exr(path)[::-1, :, :3])
+    return pages
+
+
+def png_bytes(pixels: np.ndarray) -> bytes:
+    """PNG file bytes of (H, W, C) uint8 pixels, rows from the top."""
+    oiio = writeback._oiio()
+    height, width, channels = pixels.shape
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "page.png")
+        out = oiio.ImageOutput.create(path)
+        out.open(path, oiio.ImageSpec(width, height, channels, "uint8"))
+        out.write_image(np.ascontiguousarray(pixels))
+        out.close()
+        with open(path, "rb") as f:
+            return f.read()
+
+
+class GltfLightmaps:
+    """The exporter's user extension: MOZ_lightmap on every baked object's materials."""
+
+    def __init__(self):
+        # The exporter's own modules: present only while Blender's glTF add-on runs an export.
+        from io_scene_gltf2.io.com import gltf2_io
+        from io_scene_gltf2.io.com.gltf2_io_extensions import Extension
+        from io_scene_gltf2.io.exp.binary_data import BinaryData
+        from io_scene_gltf2.io.exp.image_data import ImageData
+
+        self.io, self.Extension, self.BinaryData, self.ImageData = gltf2_io, Extension, BinaryData, ImageData
+        self.encoding = DEFAULT_ENCODING
+        self.pages, self.textures, self.materials = {}, {}, {}
+
+    def pre_export_hook(self, export_settings):
+        scene = bpy.context.scene
+        self.encoding = _encoding or getattr(getattr(scene, "zenith", None), "gltf_encoding", DEFAULT_ENCODING).lower()
+        self.uv_name = getattr(getattr(scene, "zenith", None), "uv_name", "Lightmap")
+        self.pages = lightmap_pages()
+        unplug_lightmaps()
+        if not bpy.app.background:  # should the export fail, the timer still plugs them back
+            bpy.app.timers.register(_plug_later, first_interval=0.5)
+
+    def post_export_hook(self, export_settings):
+        plug_lightmaps()
+
+    def gather_node_hook(self, node, blender_object, export_settings):
+        page = blender_object.get(writeback.PAGE_KEY) if blender_object is not None else None
+        if page is None or page not in self.pages or node.mesh is None:
+            return
+        tex_coord = blender_object.data.uv_layers.find(self.uv_name)
+        if tex_coord < 0:
+            return
+        for primitive in node.mesh.primitives:
+            if primitive.material is not None:
+                primitive.material = self._material(primitive.material, page, tex_coord, export_settings)
+
+    def _material(self, material, page, tex_coord, export_settings):
+        key = (id(material), page, tex_coord)
+        if key not in self.materials:
+            texture, extras = self._texture(page, export_settings)
+            clone = copy.copy(material)
+            clone.extensions = dict(material.extensions or {})
+            scale = extras["range"] if self.encoding in ("srgb", "hdr") else 1.0  # the index texture's scale
+            clone.extensions["MOZ_lightmap"] = self.Extension(
+                name="MOZ_lightmap", required=False,
+                extension={"index": texture, "texCoord": tex_coord, "intensity": math.pi * scale,
+                           "extras": extras})
+            self.materials[key] = clone
+        return self.materials[key]
+
+    def _texture(self, page, export_settings):
+        if page not in self.textures:
+            pixels = self.pages[page]
+            encoding = "srgb" if self.encoding == "hdr" else self.encoding  # hdr: sRGB for other clients
+            encoded, value_range = hdr.encode(pixels, encoding)
+            extras = {"encoding": self.encoding, "range": value_range}
+            if self.encoding == "hdr":
+                extras["hdr"] = self.BinaryData(hdr.radiance_file(pixels))
+            self.textures[page] = (self._png_texture(encoded, f"Zenith Lightmap {page + 1001}", export_settings),
+                                   extras)
+        return self.textures[page]
+
+    def _png_texture(self, pixels, name, export_settings):
+        data = png_bytes(pixels)
+        separate = export_settings["gltf_format"] == "GLTF_SEPARATE"
+        image = self.io.Image(buffer_view=None if separate else self.BinaryData(data), extensions=None, extras=None,
+                              mime_type="image/png", name=name,
+                              uri=self.ImageData(data, "image/png", name) if separate else None)
+        sampler = self.io.Sampler(extensions=None, extras=None, mag_filter=LINEAR, min_filter=LINEAR, name=None,
+                                  wrap_s=REPEAT, wrap_t=CLAMP_TO_EDGE)
+        return self.io.Texture(extensions=None, extras=None, name=name, sampler=sampler, source=image)
+
+
+_encoding = None  # set by export_gltf for the export it runs; else the scene's setting
+
+
+def export_gltf(filepath: str, encoding: str | None = None) -> None:
+    """Blender's glTF export of the scene to ``filepath`` (.glb binary, else .gltf with files
+    beside it) with the active camera, the lightmap in ``encoding``; the materials are as
+    they were afterwards, whatever happens."""
+    global _encoding
+    if encoding is not None and encoding not in hdr.ENCODINGS:
+        raise ValueError(f"unknown lightmap encoding {encoding!r}; choose one of {', '.join(hdr.ENCODINGS)}")
+    _encoding = encoding
+    try:
+        result = bpy.ops.export_scene.gltf(filepath=filepath, export_cameras=True, export_lights=False,
+                                           export_format="GLB" if filepath.lower().endswith(".glb") else "GLTF_SEPARATE")
+    finally:
+        _encoding = None
+        plug_lightmaps()
+    if result != {"FINISHED"}:
+        raise RuntimeError(f"Blender's glTF exporter did not finish ({', '.join(result)})")

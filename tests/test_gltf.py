@@ -1,0 +1,183 @@
+"""A baked level through Blender's own glTF exporter, the Khronos validator and a real browser.
+
+The browser test runs Debian's chromium headless (WebGL through SwiftShader) on viewer/ with
+three.js from viewer/package.json; CI installs both (.ci/run).  Where either is missing the
+test skips with one line saying which.
+"""
+
+import base64
+import functools
+import http.server
+import json
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import threading
+
+import bpy
+import numpy as np
+import pytest
+
+import view
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+VIEWER = os.path.join(ROOT, "viewer")
+RESOLUTION = (160, 120)
+SUPERSAMPLE = 4
+
+
+def glb_json(path):
+    """The JSON chunk of a .glb file."""
+    with open(path, "rb") as f:
+        data = f.read()
+    length = struct.unpack("<I", data[12:16])[0]
+    return json.loads(data[20:20 + length])
+
+
+def _baked_demo_level(tmp_path, diffuse=False):
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    sys.path.insert(0, os.path.join(ROOT, "demo"))
+    import level
+
+    level.build(1, diffuse=diffuse)
+    bpy.context.scene.zenith.texel_density = 6.0
+    BakeJob(bpy.context, "draft", str(tmp_path / "lightmaps"), bounces=1).run_blocking()
+    camera = view.add_cameras([((8, -9, 6.5), (0, 0, 0.8))])[0]
+    bpy.context.scene.camera = camera
+    bpy.context.scene.render.resolution_x, bpy.context.scene.render.resolution_y = RESOLUTION
+    return camera
+
+
+def _tool(name, hint):
+    found = shutil.which(name)
+    if found is None:
+        pytest.skip(f"{name} not found: {hint}")
+    return found
+
+
+def _validate(glb):
+    node = _tool("node", "install Node.js (CI has it)")
+    if not os.path.isdir(os.path.join(VIEWER, "node_modules", "gltf-validator")):
+        pytest.skip("viewer/node_modules missing: run `npm ci` in viewer/ (.ci/run does)")
+    run = subprocess.run([node, os.path.join(VIEWER, "validate.mjs"), glb], capture_output=True, text=True)
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    print(f"glTF-Validator: {report['numErrors']} errors, {report['numWarnings']} warnings, "
+          f"{report['numInfos']} infos; {report['messages'][:6]}")
+    return report
+
+
+@pytest.mark.cycles
+def test_the_baked_demo_level_exports_through_blender_s_gltf_exporter(zenith, empty_scene, tmp_path):
+    """File > Export > glTF 2.0 on a baked level: it used to fail on the UDIM lightmap image.
+    Each material is the user's own surface (no Zenith node is exported) plus MOZ_lightmap on
+    the exported index of the Lightmap UV map; the scene's materials are as they were after;
+    the file passes the Khronos glTF-Validator with no errors."""
+    from bl_ext.user_default.zenith.addon import gltf
+
+    _baked_demo_level(tmp_path)
+    mixes = {m.name: m.node_tree.nodes["Zenith Mix"].outputs[0].links[0].to_node.name
+             for m in bpy.data.materials if m.node_tree and "Zenith Mix" in m.node_tree.nodes}
+    assert mixes
+    glb = str(tmp_path / "level.glb")
+    assert bpy.ops.export_scene.gltf(filepath=glb, export_format="GLB") == {"FINISHED"}  # as File > Export does
+    data = glb_json(glb)
+    assert "MOZ_lightmap" in data["extensionsUsed"]
+    uv_index = bpy.data.objects["Cube"].data.uv_layers.find("Lightmap")
+    for material in data["materials"]:
+        lightmap = material["extensions"]["MOZ_lightmap"]
+        assert lightmap["texCoord"] == uv_index
+        assert data["textures"][lightmap["index"]]["sampler"] is not None
+        assert "emissiveTexture" not in material  # Zenith's Emission mix stays home
+    assert {m["name"] for m in data["materials"]} == set(mixes)
+    after = {m.name: m.node_tree.nodes["Zenith Mix"].outputs[0].links[0].to_node.name
+             for m in bpy.data.materials if m.node_tree and "Zenith Mix" in m.node_tree.nodes}
+    assert after == mixes
+    assert _validate(glb)["numErrors"] == 0
+    _encoding_losses(gltf.lightmap_pages())
+
+
+# Measured on the demo level's draft page (6 texels/m): relative RMSE of the decoded page against
+# the half-float EXR over its lit texels (the files: 4.0, 0.12 and 0.24 bytes per texel).
+ENCODING_LOSS = {"hdr": 0.0023, "rgbm": 0.0016, "srgb": 0.0077}
+
+
+def _encoding_losses(pages):
+    from bl_ext.user_default.zenith.addon import gltf
+    from bl_ext.user_default.zenith.kernels import hdr
+
+    page = pages[0]
+    lit = page.max(axis=-1) > 0
+    for encoding in hdr.ENCODINGS:
+        pixels, value_range = hdr.encode(page, encoding)
+        back = hdr.decode(pixels, encoding, value_range)
+        loss = float(np.sqrt(np.mean((back[lit] - page[lit]) ** 2)) / page[lit].mean())
+        size = len(hdr.radiance_file(page)) if encoding == "hdr" else len(gltf.png_bytes(pixels))
+        print(f"{encoding}: decoded page against the EXR {loss:.5f}, {size / lit.size:.2f} bytes per texel")
+        assert loss < 1.5 * ENCODING_LOSS[encoding], (encoding, loss)
+
+
+def _serve(folder):
+    server = http.server.ThreadingHTTPServer(
+        ("127.0.0.1", 0), functools.partial(http.server.SimpleHTTPRequestHandler, directory=folder))
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server
+
+
+def browser_pixels(site, model, width, height):
+    """The viewer's linear float render of ``model`` from its first camera: (H, W, 4), rows from the top."""
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("chromium not found: apt-get install chromium (.ci/run does)")
+    server = _serve(site)
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}/index.html?model={model}&width={width}&height={height}&readback=1"
+        run = subprocess.run([chromium, "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
+                              "--enable-unsafe-swiftshader", "--disable-gpu-sandbox", "--virtual-time-budget=30000",
+                              f"--window-size={width},{height}", "--dump-dom", url],
+                             capture_output=True, text=True, timeout=180)
+    finally:
+        server.shutdown()
+    dom = run.stdout
+    start = dom.find('<pre id="pixels">')
+    assert start >= 0, f"the viewer wrote no pixels: {dom[-400:]} {run.stderr[-800:]}"
+    text = dom[start + len('<pre id="pixels">'):dom.index("</pre>", start)]
+    return np.frombuffer(base64.b64decode(text), np.float32).reshape(height, width, 4)
+
+
+@pytest.mark.cycles
+@pytest.mark.parametrize("encoding", ["hdr", "srgb"])
+def test_a_browser_shows_the_exported_lightmap_as_blender_does(zenith, empty_scene, tmp_path, encoding):
+    """The baked demo level exported as .glb, shown by viewer/ (three.js, MOZ_lightmap as its
+    lightMap) in headless chromium from the file's camera, tone mapping off, linear output,
+    against Cycles rendering the same camera from the lightmap alone: relative RMSE over the
+    pixels both cover at most 0.05.  The level's materials are diffuse only: three.js takes a
+    specular layer's share out of the lightmap's diffuse light (6% darker with Blender's
+    default Principled BSDF), as Cycles' path tracer does, where Zenith's Emission shows
+    albedo x lightmap."""
+    from bl_ext.user_default.zenith.addon import gltf
+
+    camera = _baked_demo_level(tmp_path, diffuse=True)
+    site = tmp_path / "site"
+    site.mkdir()
+    for name in ("index.html", "viewer.js", "node_modules"):
+        os.symlink(os.path.join(VIEWER, name), site / name)
+    if not os.path.isdir(os.path.join(VIEWER, "node_modules", "three")):
+        pytest.skip("viewer/node_modules missing: run `npm ci` in viewer/ (.ci/run does)")
+    gltf.export_gltf(str(site / "level.glb"), encoding)
+    # Both renders average each pixel's area: the browser's at 4 x 4 samples, Cycles' with a box filter.
+    fine = browser_pixels(str(site), "level.glb", RESOLUTION[0] * SUPERSAMPLE, RESOLUTION[1] * SUPERSAMPLE)
+    seen = fine.reshape(RESOLUTION[1], SUPERSAMPLE, RESOLUTION[0], SUPERSAMPLE, 4).mean(axis=(1, 3))
+    view.show_only([ob for ob in bpy.context.scene.objects if ob.type == "MESH"])
+    bpy.context.scene.cycles.pixel_filter_type, bpy.context.scene.cycles.filter_width = "BOX", 1.0
+    blender = view.lightmap_views([camera], str(tmp_path), "blender", samples=16, resolution=RESOLUTION,
+                                  normals=False)
+    ours = [(seen, None)]
+    masks = view.covered([ours, blender])
+    error, _ = view.relative_rmse(ours, blender, masks)
+    print(f"{encoding}: browser against Blender, relative RMSE {error:.4f} over {int(masks[0].sum())} pixels; "
+          f".glb {os.path.getsize(site / 'level.glb') / 1e6:.2f} MB")
+    assert masks[0].sum() > 0.15 * RESOLUTION[0] * RESOLUTION[1]
+    assert error < 0.05
