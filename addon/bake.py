@@ -21,9 +21,10 @@ import time
 import bpy
 import numpy as np
 
-from ..kernels import lightmap
+from ..kernels import indirect, lightmap
 from ..kernels.scene import BakeError, BakeSettings
-from . import snapshot, surface, writeback
+from . import exr, preview, sky_prt, sky_relight, sky_settings, sky_sun, sky_world, snapshot, surface, writeback
+from .properties import QUALITY_KNOBS
 
 
 def lightmap_stem(scene) -> str:
@@ -48,6 +49,34 @@ def output_folder(scene, override: str | None = None) -> str:
     return os.path.abspath(bpy.path.abspath(path))
 
 
+def preset_quality(name: str) -> dict:
+    """The quality knobs' values of bake preset `name` (direct, sky and indirect presets)."""
+    settings = BakeSettings.preset(name)
+    values = {k: getattr(settings, k) for k in ("shadow_samples", "emissive_samples", "sky_rays")}
+    values.update({k: indirect.PRESETS[name][k] for k in ("photons", "cut_threshold", "texels_per_cluster",
+                                                           "gather_rays")})
+    return values
+
+
+
+
+def start_custom_quality(props) -> None:
+    """Custom Quality switched on: the knobs start from the preset's values."""
+    if props.custom_quality:
+        for key, value in preset_quality(props.preset).items():
+            setattr(props, key, value)
+
+
+def clear(scene) -> int:
+    """Put materials, UV maps and images back as they were before Zenith: the lightmaps, the
+    shadow preview and the relightable sky. Returns the objects cleared."""
+    count = writeback.clear_lightmaps(scene)
+    preview.clear_preview()
+    sky_relight.clear_sky(scene)
+    scene.zenith.last_report = ""
+    return count
+
+
 SCENE_SKY = "scene"  # BakeJob's default sky: what the scene's Sky panel says
 
 
@@ -63,8 +92,6 @@ class BakeJob:
         props = self.scene.zenith
         overrides = dict(overrides or {})
         if props.custom_quality:
-            from .properties import QUALITY_KNOBS
-
             for key in QUALITY_KNOBS:
                 if overrides.get(key) is None:
                     overrides[key] = getattr(props, key)
@@ -87,9 +114,7 @@ class BakeJob:
         self.folder = output_folder(self.scene, output)
         self.uv_name = props.uv_name or "Lightmap"
         self.stem = lightmap_stem(self.scene)
-        from . import skylight
-
-        self.sky = skylight.spec_from_scene(self.scene, self.preset_name) if sky is SCENE_SKY else sky
+        self.sky = sky_settings.spec_from_scene(self.scene, self.preset_name) if sky is SCENE_SKY else sky
         self._sun = None  # (sun object, its state before the bake, created by this bake)
         self.sky_stats = {}  # the report's "sky": the spec baked, the time-of-day fit's errors
         self.result = None
@@ -104,7 +129,7 @@ class BakeJob:
     def gather(self):
         t = time.perf_counter()
         lightmap.validate_settings(self.settings)
-        writeback.check_output_folder(self.folder)
+        exr.check_output_folder(self.folder)
         self.targets, self.casters, warnings = snapshot.bake_objects(self.scene, self.view_layer)
         self.warnings += warnings
         if not self.targets:
@@ -170,11 +195,9 @@ class BakeJob:
             writeback.write_uvs(ob, self.uv_name, self.layout.uv[k], loops, self.layout.page[k])
             k += 1
         if self.sky is not None and self.sky.sun_light:
-            from . import skylight
-
-            sun, created = skylight.sun_object(self.scene, create=True)
-            self._sun = (sun, skylight.sun_state(sun), created)
-            skylight.drive_sun(sun, self.sky, cache_dir=self.cache_dir)
+            sun, created = sky_sun.sun_object(self.scene, create=True)
+            self._sun = (sun, sky_sun.sun_state(sun), created)
+            sky_sun.drive_sun(sun, self.sky, cache_dir=self.cache_dir)
         depsgraph = bpy.context.evaluated_depsgraph_get()
         depsgraph.update()
         self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
@@ -232,9 +255,7 @@ class BakeJob:
 
     def _finish_sky(self, lightmap_image):
         """PRT pages and their node group (relightable sky), or plain baked sky; the World follows."""
-        from . import skylight
-
-        skylight.spec_to_scene(self.scene, self.sky)  # the panel shows what was baked
+        sky_settings.spec_to_scene(self.scene, self.sky)  # the panel shows what was baked
         if self._sun is not None:
             self.scene.zenith.sky.sun_object = self._sun[0]
         materials = {slot.material for ob in self.targets for slot in ob.material_slots if slot.material}
@@ -242,12 +263,12 @@ class BakeJob:
             self.sky_stats = {"spec": json.loads(self.sky.to_json())}
         if self.sky is None:
             for mat in materials:
-                skylight.unwire_prt(mat)
+                sky_prt.unwire_prt(mat)
             return
         pages = self.result.transfer_pages or []
         if self.sky.prt and any(p is not None for p in pages):
-            files = skylight.write_transfer_pages(self.folder, self.stem, pages)
-            images = skylight.load_transfer_images(files)
+            files = sky_prt.write_transfer_pages(self.folder, self.stem, pages)
+            images = sky_prt.load_transfer_images(files)
             coloured = next(p for p in pages if p is not None).ndim == 4
             # Only materials of objects the sky reaches get the sky node (and their pages).
             dark = set(self.result.stats.get("sky_unreached_objects", []))
@@ -255,22 +276,22 @@ class BakeJob:
                    for slot in ob.material_slots if slot.material}
             for mat in materials:
                 if mat in lit:
-                    skylight.wire_prt(mat, images, self.uv_name, self.sky.bands, coloured=coloured)
+                    sky_prt.wire_prt(mat, images, self.uv_name, self.sky.bands, coloured=coloured)
                 else:
-                    skylight.unwire_prt(mat)
-            skylight.store_spec(self.scene, self.sky)
+                    sky_prt.unwire_prt(mat)
+            sky_relight.store_spec(self.scene, self.sky)
             if getattr(self.sky, "time_hours", None) is not None:
                 # Start the relightable sky at the baked time; scrubbing moves it from there.
                 self.scene.zenith.time_of_day = float(self.sky.time_hours)
-            skylight.update_sky_time(self.scene, self.sky)
-            fit = skylight.sky_fit(self.scene, self.sky)
+            sky_relight.update_sky_time(self.scene, self.sky)
+            fit = sky_relight.sky_fit(self.scene, self.sky)
             self.sky_stats["fit"] = {"fit_error": fit.fit_error, "holdout_error": fit.holdout_error,
                                      "level_error": fit.level_error, "bands": fit.bands, "degree": fit.degree}
         else:
             for mat in materials:
-                skylight.unwire_prt(mat)
-            skylight.store_spec(self.scene, self.sky)
-        skylight.set_sky_world(self.scene, self.sky, sky_image_path(self.scene, self.folder))
+                sky_prt.unwire_prt(mat)
+            sky_relight.store_spec(self.scene, self.sky)
+        sky_world.set_sky_world(self.scene, self.sky, sky_image_path(self.scene, self.folder))
 
     def rollback(self):
         """Put every UV map this job touched, and the sun light it drove, back as they were."""
@@ -281,9 +302,7 @@ class BakeJob:
                 bpy.data.objects.remove(sun)
                 bpy.data.lights.remove(light)
             else:
-                from . import skylight
-
-                skylight.restore_sun(sun, state)
+                sky_sun.restore_sun(sun, state)
             self._sun = None
         for ob, previous, page, created, original in reversed(self._saved_uvs):
             mesh = ob.data

@@ -15,8 +15,7 @@ import bpy
 from ..kernels.lightmap import Cancelled
 from ..kernels.scene import BakeError
 from . import bake as bake_job
-from . import sky as sky_command
-from . import skylight
+from . import sky_options, sky_settings
 
 
 class _Parser(argparse.ArgumentParser):
@@ -55,9 +54,9 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
     q.add_argument("--clusters", type=int, metavar="N", help="final-gather clusters (a count)")
     q.add_argument("--texels-per-cluster", type=int, metavar="N", help="texels per final-gather cluster")
     q.add_argument("--gather-rays", type=int, metavar="N", help="rays per final gather")
-    skylight.sky_cli_options(b)
+    sky_options.add_bake_sky_options(b)
     b.add_argument("--page-size", type=int, help="largest page side in texels (overrides the scene)")
-    sky_command.add_sky_parser(sub)
+    sky_options.add_sky_parser(sub)
     return p
 
 
@@ -92,7 +91,7 @@ def run_bake(args) -> dict:
                                                "gather_rays")},
     }
     preset = args.preset or props.preset
-    sky = skylight.spec_from_args(args, skylight.spec_from_scene(scene, preset), table_sizes=preset)
+    sky = sky_options.spec_from_args(args, sky_settings.spec_from_scene(scene, preset), table_sizes=preset)
     job = bake_job.BakeJob(bpy.context, args.preset, args.output, args.bounces, overrides, sky=sky)
     job._progress = _progress_printer(job)
     report = job.run_blocking()
@@ -109,7 +108,7 @@ def main(argv, prog="blender -c zenith", with_file=False) -> int:
     try:
         args = parser(prog, with_file).parse_args(argv)
         if args.command == "sky":
-            return sky_command.run_sky(args)
+            return sky_options.run_sky(args)
         if with_file:
             if not os.path.isfile(args.blend):
                 raise BakeError(f"{args.blend}: no such .blend file")

@@ -9,6 +9,7 @@ Chebyshev bounds and their minimum with math nodes.
 
 from __future__ import annotations
 
+import json
 import os
 
 import bpy
@@ -17,7 +18,7 @@ import numpy as np
 from ..kernels import shadowmap
 from ..kernels.raytrace import Tracer
 from ..kernels.scene import BakeError
-from . import snapshot, writeback
+from . import exr, snapshot, writeback
 
 GROUP_NAME = "Zenith EVSM Shadow"
 IMAGE_NAME = "Zenith EVSM Moments"
@@ -142,7 +143,7 @@ def wire_preview(mat, group, sun) -> None:
     prefix = writeback.NODE_PREFIX + "Preview "
     tree = mat.node_tree
     nodes = tree.nodes
-    output = writeback._surface_link(tree)
+    output = writeback.material_output(tree)
     if output is None:
         return
 
@@ -188,15 +189,13 @@ def wire_preview(mat, group, sun) -> None:
 def shadow_preview(context, folder: str, resolution=2048, precision="fp32") -> str:
     """Compute, save and wire the EVSM preview for every visible mesh's materials; returns the EXR path."""
     moments, space, sun = build_moments(context, resolution, precision)
-    writeback.check_output_folder(folder)
+    exr.check_output_folder(folder)
     stem = bpy.path.clean_name(context.scene.name) + "_evsm"
     path = os.path.join(folder, stem + ".exr")
     temp = path[:-4] + ".partial.exr"
-    writeback.write_exr(temp, moments, half=(precision == "fp16"))
+    exr.write_exr(temp, moments, half=(precision == "fp16"))
     os.replace(temp, path)
     with open(os.path.join(folder, stem + ".json"), "w") as f:
-        import json
-
         json.dump({"projection": space.projection.tolist(), "c_pos": C_POS, "c_neg": C_NEG}, f)
     old = bpy.data.images.get(IMAGE_NAME)
     image = bpy.data.images.load(path, check_existing=False)

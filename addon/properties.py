@@ -1,6 +1,5 @@
 """Zenith's settings on Scene, Object and Light."""
 
-import dataclasses
 import math
 
 import bpy
@@ -8,7 +7,7 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
                        PointerProperty, StringProperty)
 
 from ..kernels import atmosphere as atmosphere_model
-from ..kernels import skylight as sky_model
+from ..kernels import skylight
 
 # Measured by bench/tradeoff.py (3 bounces, relative RMSE of the best 98% of texels against a
 # converged Cycles bake, the demo level with diffuse materials; README "Indirect light"): shown
@@ -29,35 +28,32 @@ QUALITY_KNOBS = ("shadow_samples", "emissive_samples", "sky_rays", "photons", "c
                  "texels_per_cluster", "gather_rays")
 
 
-def preset_quality(name: str) -> dict:
-    """The quality knobs' values of bake preset `name` (direct, sky and indirect presets)."""
-    from ..kernels import indirect
-    from ..kernels.scene import BakeSettings
+# What a setting's change does lives in the modules above this one (lightmap materials, the
+# sky's relighting, presets); addon/__init__ hands them in at register time as
+# ON_CHANGE[property name] = function(owner, context), so this module imports none of them.
+ON_CHANGE = {}
 
-    settings = BakeSettings.preset(name)
-    values = {k: getattr(settings, k) for k in ("shadow_samples", "emissive_samples", "sky_rays")}
-    values.update({k: indirect.PRESETS[name][k] for k in ("photons", "cut_threshold", "texels_per_cluster",
-                                                           "gather_rays")})
-    return values
+
+def _changed(self, context, name):
+    function = ON_CHANGE.get(name)
+    if function is not None:
+        function(self, context)
 
 
 def _custom_quality_changed(self, context):
-    if self.custom_quality:  # start from the preset's values
-        for key, value in preset_quality(self.preset).items():
-            setattr(self, key, value)
+    _changed(self, context, "custom_quality")
 
 
 def _show_baked_changed(self, context):
-    from . import writeback
-
-    writeback.set_show_baked(self.show_baked)
+    _changed(self, context, "show_baked")
 
 
 def _time_changed(self, context):
-    from . import skylight
+    _changed(self, context, "time_of_day")
 
-    if skylight.load_spec(context.scene) is not None:
-        skylight.update_sky_time(context.scene, world=True)
+
+def _atmosphere_preset_changed(self, context):
+    _changed(self, context, "atmosphere")
 
 
 # The Sky panel's atmosphere parameters: (property, AtmosphereParameters field, factor) with
@@ -75,36 +71,6 @@ ATMOSPHERE_PROPERTIES = (
 )
 
 
-def write_atmosphere(props, values: dict) -> None:
-    """Set the Sky panel's atmosphere fields from AtmosphereParameters values (field -> value, in
-    the model's units; fields not given, or not in the panel, are left alone)."""
-    for prop, field, factor in ATMOSPHERE_PROPERTIES:
-        if field in values:
-            value = values[field]
-            setattr(props, prop, tuple(v * factor for v in value) if isinstance(value, tuple) else value * factor)
-    if "mu_s_min" in values:
-        props.twilight_limit = math.asin(max(-1.0, min(1.0, values["mu_s_min"])))
-
-
-def read_atmosphere(props) -> dict:
-    """The Sky panel's atmosphere fields as AtmosphereParameters values (field -> value)."""
-    out = {}
-    for prop, field, factor in ATMOSPHERE_PROPERTIES:
-        value = getattr(props, prop)
-        out[field] = tuple(v / factor for v in value) if hasattr(value, "__len__") else value / factor
-    out["mu_s_min"] = math.sin(props.twilight_limit)
-    return out
-
-
-def load_atmosphere_preset(props, name: str) -> None:
-    """Copy preset `name`'s parameters into the Sky panel's atmosphere fields."""
-    write_atmosphere(props, dataclasses.asdict(atmosphere_model.PRESETS[name]))
-
-
-def _atmosphere_preset_changed(self, context):
-    load_atmosphere_preset(self, self.atmosphere)
-
-
 def _sun_light_poll(self, ob):
     return ob.type == "LIGHT" and ob.data.type == "SUN"
 
@@ -115,7 +81,7 @@ def _earth(field):
 
 class ZenithSkySettings(bpy.types.PropertyGroup):
     """The sky of the bake (Render Properties > Zenith Lightmaps > Sky); kernels.skylight.SkySpec
-    is built from these by addon.skylight.spec_from_scene."""
+    is built from these by addon.sky_settings.spec_from_scene."""
 
     mode: EnumProperty(name="Sky", default="NONE",
                        items=(("NONE", "None", "No sky light"),
@@ -140,7 +106,7 @@ class ZenithSkySettings(bpy.types.PropertyGroup):
     strength: FloatProperty(name="Strength", description="Multiplies the sky's radiance", default=1.0, min=0.0,
                             soft_max=10.0)
     bands: IntProperty(name="SH Bands", description="Spherical-harmonic bands of the sky light",
-                       default=3, min=1, max=sky_model.MAX_BANDS)
+                       default=3, min=1, max=skylight.MAX_BANDS)
     degree: IntProperty(name="Fit Degree", description="Polynomial degree of the time-of-day fit",
                         default=12, min=1, max=32)
     window: EnumProperty(name="SH Window", default="NONE",

@@ -1,4 +1,4 @@
-"""Results out, once: EXR pages, the lightmap image, UV maps and material nodes.
+"""Lightmaps out, once: EXR pages, the lightmap image, UV maps and material nodes.
 
 Pages are UDIM tiles of one image (tile 1001 + k holds page k, the Lightmap
 UVs of an object on page k are shifted by k along U), so one Image Texture
@@ -10,12 +10,12 @@ and recorded so Clear can put the scene back exactly.
 from __future__ import annotations
 
 import os
-import sys
 
 import bpy
 import numpy as np
 
 from ..kernels.scene import BakeError
+from . import exr
 
 NODE_PREFIX = "Zenith "
 IMAGE_NAME = "Zenith Lightmap"
@@ -26,98 +26,14 @@ PAGE_KEY = "zenith_page"
 ADDED_SLOT_KEY = "zenith_added_slot"
 
 
-def _oiio():
-    try:
-        import OpenImageIO
-    except ImportError:
-        # Under the pip bpy module Blender's bundled copy is not on sys.path.
-        site = os.path.join(bpy.utils.resource_path("LOCAL"), "python", "lib",
-                            f"python{sys.version_info.major}.{sys.version_info.minor}", "site-packages")
-        sys.path.append(site)
-        import OpenImageIO
-    return OpenImageIO
-
-
-def write_exr(path: str, pixels: np.ndarray, half: bool = True) -> None:
-    """Write (H, W, C) float32 rows-from-bottom pixels to an EXR at ``path`` (zip compressed)."""
-    oiio = _oiio()
-    height, width, channels = pixels.shape
-    spec = oiio.ImageSpec(width, height, channels, "half" if half else "float")
-    spec.attribute("compression", "zip")
-    out = oiio.ImageOutput.create(path)
-    if out is None or not out.open(path, spec):
-        raise BakeError(f"cannot write {path}: {oiio.geterror()}")
-    ok = out.write_image(np.ascontiguousarray(pixels[::-1], np.float32))
-    out.close()
-    if not ok:
-        raise BakeError(f"cannot write {path}: {out.geterror()}")
-
-
-def read_exr(path: str) -> np.ndarray:
-    """(H, W, C) float32 pixels, rows from the bottom (the inverse of write_exr)."""
-    oiio = _oiio()
-    image = oiio.ImageInput.open(path)
-    if image is None:
-        raise BakeError(f"cannot read {path}: {oiio.geterror()}")
-    pixels = image.read_image("float")
-    image.close()
-    return np.asarray(pixels)[::-1].copy()
-
-
 def tile_path(folder: str, stem: str, page: int) -> str:
     return os.path.join(folder, f"{stem}.{1001 + page}.exr")
 
 
-def check_output_folder(folder: str) -> None:
-    """Fail before any work if the lightmaps cannot be written there."""
-    try:
-        os.makedirs(folder, exist_ok=True)
-    except OSError as error:
-        raise BakeError(f"output folder {folder} cannot be created: {error.strerror}") from error
-    probe = os.path.join(folder, ".zenith_write_test")
-    try:
-        with open(probe, "w") as f:
-            f.write("ok")
-        os.remove(probe)
-    except OSError as error:
-        raise BakeError(f"output folder {folder} is not writable: {error.strerror}") from error
-
-
-def write_all_or_none(items) -> list[str]:
-    """Write every (path, pixels, half) EXR to a temporary name, then rename them all.
-
-    If any write fails the temporaries go and the files already at those paths
-    (an earlier bake's) are untouched.  Returns the paths.
-    """
-    temps, finals = [], []
-    try:
-        for final, pixels, half in items:
-            temp = final[:-4] + ".partial.exr"
-            write_exr(temp, pixels, half=half)
-            temps.append(temp)
-            finals.append(final)
-    except Exception:
-        for t in temps:
-            if os.path.exists(t):
-                os.remove(t)
-        raise
-    for temp, final in zip(temps, finals):
-        os.replace(temp, final)
-    return finals
-
-
-def remove_tiles_from(path_of, first: int) -> None:
-    """Delete tiles first, first + 1, ... of an earlier, larger bake (the UDIM image would load them)."""
-    k = first
-    while os.path.exists(path_of(k)):
-        os.remove(path_of(k))
-        k += 1
-
-
 def write_pages(folder: str, stem: str, pages) -> list[str]:
     """Write every page as a UDIM tile, all or none: old lightmaps survive a failure."""
-    finals = write_all_or_none((tile_path(folder, stem, k), page, True) for k, page in enumerate(pages))
-    remove_tiles_from(lambda k: tile_path(folder, stem, k), len(pages))
+    finals = exr.write_all_or_none((tile_path(folder, stem, k), page, True) for k, page in enumerate(pages))
+    exr.remove_tiles_from(lambda k: tile_path(folder, stem, k), len(pages))
     return finals
 
 
@@ -178,7 +94,8 @@ def restore_uvs(ob) -> None:
     mesh.update()
 
 
-def _surface_link(tree):
+def material_output(tree):
+    """The material's active Material Output node (else its first), or None."""
     output = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial" and n.is_active_output), None)
     if output is None:
         output = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial"), None)
@@ -218,7 +135,7 @@ def insert_zenith_mix(tree, name: str, build, output=None, row: float = -400.0):
     mix = nodes.get(NODE_PREFIX + name)
     if mix is not None:
         return mix
-    output = output or _surface_link(tree) or nodes.new("ShaderNodeOutputMaterial")
+    output = output or material_output(tree) or nodes.new("ShaderNodeOutputMaterial")
     surface = output.inputs["Surface"]
     original = surface.links[0].from_socket if surface.links else None
     mix = nodes.new("ShaderNodeMixShader")
@@ -332,8 +249,9 @@ def unwire_material(mat) -> None:
         tree.nodes.remove(node)
 
 
-def clear(scene) -> int:
-    """Put materials, UV maps and images back as they were before Zenith.  Returns objects cleared."""
+def clear_lightmaps(scene) -> int:
+    """Put materials, UV maps and the lightmap image back as they were before Zenith.  Returns the
+    objects cleared."""
     count = 0
     for ob in scene.objects:
         if ob.type != "MESH":
@@ -356,9 +274,4 @@ def clear(scene) -> int:
     image = bpy.data.images.get(IMAGE_NAME)
     if image is not None:
         bpy.data.images.remove(image)
-    from . import preview, skylight
-
-    preview.clear_preview()
-    skylight.clear_prt(scene)
-    scene.zenith.last_report = ""
     return count

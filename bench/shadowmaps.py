@@ -35,7 +35,7 @@ def main():
 
     level.load_zenith()
     from scenes import shadow_scene  # noqa: E402  (bpy must be imported first)
-    from zenith.addon import writeback
+    from zenith.addon import exr
     from zenith.addon.bake import BakeJob
 
     out = os.path.join(ROOT, "bench", "out", "shadowmaps")
@@ -47,7 +47,7 @@ def main():
         bpy.context.scene.zenith.texel_density = args.density
         job = BakeJob(bpy.context, "preview", out, overrides=dict(shadow_map_size=args.map, **overrides))
         report = job.run_blocking()
-        page = writeback.read_exr(os.path.join(out, "Scene_lightmap.1001.exr"))[..., 0]
+        page = exr.read_exr(os.path.join(out, "Scene_lightmap.1001.exr"))[..., 0]
         mask = job.result.coverage[0]
         uv = np.empty(len(floor.data.loops) * 2, np.float32)
         floor.data.uv_layers["Lightmap"].uv.foreach_get("vector", uv)
@@ -85,7 +85,7 @@ def main():
     gap = np.full((y1 - y0, 4), 0.35)
     strip = np.concatenate(sum([[t, gap] for t in tiles], [])[:-1], axis=1)
     rgb = np.repeat(strip[..., None] ** (1 / 2.2), 3, axis=2).astype(np.float32)
-    oiio = writeback._oiio()
+    oiio = exr._oiio()
     spec = oiio.ImageSpec(rgb.shape[1], rgb.shape[0], 3, "uint8")
     path = os.path.join(ROOT, "docs", "shadowmaps.png")
     image = oiio.ImageOutput.create(path)

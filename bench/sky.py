@@ -25,7 +25,7 @@
    fit, and by direct projection) against a direct numerical integral of the sky radiance.
 3. Relight per frame in Blender: a PRT bake of --materials planes (one material each), the
    Time of Day animated, scene.frame_set over --frames frames with the add-on's frame handler
-   (addon/skylight.update_sky_time writes the scene properties the "Zenith Sky PRT" group reads)
+   (addon/sky_relight.update_sky_time writes the scene properties the "Zenith Sky PRT" group reads)
    against the same frames
    with the handler removed; and update_sky_time called directly.
 
@@ -327,7 +327,7 @@ def bench_relight(material_counts, frames):
 
     level.load_zenith()
     from scenes import diffuse_material, plane
-    from zenith.addon import skylight as sky_addon
+    from zenith.addon import sky_prt, sky_relight
     from zenith.addon.bake import BakeJob
     from zenith.kernels import skylight
 
@@ -349,8 +349,8 @@ def bench_relight(material_counts, frames):
         t = time.perf_counter()
         BakeJob(bpy.context, "draft", out, bounces=0, sky=spec).run_blocking()
         bake_s = time.perf_counter() - t
-        assert bpy.data.node_groups.get(sky_addon.GROUP_NAME) is not None, "the PRT bake made no node group"
-        users = sum(1 for m in bpy.data.materials if m.node_tree and sky_addon.GROUP_NODE in m.node_tree.nodes)
+        assert bpy.data.node_groups.get(sky_prt.GROUP_NAME) is not None, "the PRT bake made no node group"
+        users = sum(1 for m in bpy.data.materials if m.node_tree and sky_prt.GROUP_NODE in m.node_tree.nodes)
         scene.zenith.time_of_day = 6.0
         scene.keyframe_insert("zenith.time_of_day", frame=1)
         scene.zenith.time_of_day = 20.0
@@ -364,18 +364,18 @@ def bench_relight(material_counts, frames):
                 scene.frame_set(f)
             return (time.perf_counter() - t) / frames * 1e3
 
-        sky_addon.register_time_handler()
+        sky_relight.register_time_handler()
         with_sky = min(run_frames() for _ in range(2))
-        first = sky_addon.group_coefficients().copy()
+        first = sky_prt.group_coefficients().copy()
         scene.frame_set(frames // 2)
-        moved = float(np.abs(sky_addon.group_coefficients() - first).max())
-        sky_addon.unregister_time_handler()
+        moved = float(np.abs(sky_prt.group_coefficients() - first).max())
+        sky_relight.unregister_time_handler()
         without = min(run_frames() for _ in range(2))
-        sky_addon.register_time_handler()
+        sky_relight.register_time_handler()
         n = 200
         t = time.perf_counter()
         for k in range(n):
-            sky_addon.update_sky_time(scene)
+            sky_relight.update_sky_time(scene)
         direct_ms = (time.perf_counter() - t) / n * 1e3
         row = dict(blender=bpy.app.version_string, materials=count, group_users=users, bake_seconds=bake_s, frames=frames,
                    frame_ms_with_sky=with_sky, frame_ms_without_sky=without, sky_ms_per_frame=with_sky - without,

@@ -257,7 +257,7 @@ def main():
     demo.load_zenith()
     import view
     from scenes import cycles_diffuse_bake, object_texels
-    from zenith.addon import writeback
+    from zenith.addon import exr
     from zenith.addon.bake import BakeJob
 
     out = os.path.join(ROOT, "bench", "out", "tradeoff")
@@ -282,7 +282,7 @@ def main():
         for preset in PRESETS[:1] if args.references_only else PRESETS:
             def zenith_bake():  # timed by the bake's own clock: reading the EXR back is not its time
                 report = BakeJob(bpy.context, preset, out, bounces=args.bounces).run_blocking()
-                page = writeback.read_exr(os.path.join(out, "Scene_lightmap.1001.exr"))[..., :3]
+                page = exr.read_exr(os.path.join(out, "Scene_lightmap.1001.exr"))[..., :3]
                 return (page, report), report["seconds_total"]
 
             (page, report), seconds, runs = timed(zenith_bake, 1 if args.references_only else args.repeats,

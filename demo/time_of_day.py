@@ -50,10 +50,10 @@ def main():
         start = time.perf_counter()
         scene.zenith.time_of_day = hours  # relights the sky PRT; nothing is re-baked
         seconds.append(time.perf_counter() - start)
-        from zenith.addon import skylight
+        from zenith.addon import sky_prt
         from zenith.kernels import sh
 
-        e = sh.irradiance(skylight.group_coefficients(), np.array([[0.0, 0.0, 1.0]]))[0]
+        e = sh.irradiance(sky_prt.group_coefficients(), np.array([[0.0, 0.0, 1.0]]))[0]
         print(f"time of day {hours:5.2f} h: open floor E/pi = {np.round(e / np.pi, 4)} (R, G, B)")
         path = os.path.join(args.out, f"frame_{hours:05.2f}.png")
         level.render(path, samples=args.samples, size=(480, 270), exposure=args.exposure)
@@ -65,7 +65,7 @@ def main():
 
 
 def _read(path):
-    from zenith.addon.writeback import _oiio
+    from zenith.addon.exr import _oiio
 
     image = _oiio().ImageInput.open(path)
     pixels = image.read_image("uint8")
@@ -74,7 +74,7 @@ def _read(path):
 
 
 def _write(path, pixels):
-    from zenith.addon.writeback import _oiio
+    from zenith.addon.exr import _oiio
 
     oiio = _oiio()
     height, width, channels = pixels.shape

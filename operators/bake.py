@@ -9,7 +9,7 @@ import threading
 
 import bpy
 
-from ..addon import writeback
+from ..addon import bake, preview
 from ..addon.bake import BakeJob
 from ..kernels.lightmap import Cancelled
 from ..kernels.scene import BakeError
@@ -134,11 +134,8 @@ class ZENITH_OT_shadow_preview(bpy.types.Operator):
     output: bpy.props.StringProperty(default="", options={"SKIP_SAVE"})
 
     def execute(self, context):
-        from ..addon import preview
-        from ..addon.bake import output_folder
-
         try:
-            path = preview.shadow_preview(context, output_folder(context.scene, self.output or None))
+            path = preview.shadow_preview(context, bake.output_folder(context.scene, self.output or None))
         except BakeError as error:
             return _fail(self, error)
         self.report({"INFO"}, f"Zenith: EVSM preview from {path}")
@@ -153,7 +150,7 @@ class ZENITH_OT_clear(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        count = writeback.clear(context.scene)
+        count = bake.clear(context.scene)
         self.report({"INFO"}, f"Zenith: cleared {count} object(s)")
         return {"FINISHED"}
 

@@ -4,6 +4,8 @@ import os
 
 import bpy
 
+from ..addon import sky_relight, sky_settings
+from ..addon.bake import cache_folder, output_folder, sky_image_path
 from ..kernels.scene import BakeError
 
 
@@ -16,15 +18,12 @@ class ZENITH_OT_update_sky(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from ..addon import skylight
-        from ..addon.bake import cache_folder, output_folder, sky_image_path
-
         scene = context.scene
         try:
             folder = output_folder(scene)
             os.makedirs(folder, exist_ok=True)
-            relit = skylight.apply_sky(scene, skylight.spec_from_scene(scene), sky_image_path(scene, folder),
-                                       cache_dir=cache_folder(folder))
+            relit = sky_relight.apply_sky(scene, sky_settings.spec_from_scene(scene), sky_image_path(scene, folder),
+                                          cache_dir=cache_folder(folder))
         except (BakeError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

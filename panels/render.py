@@ -3,6 +3,8 @@ Object and Light panels."""
 
 import bpy
 
+from ..addon.properties import QUALITY_KNOBS
+
 
 def _props(layout, owner, names):
     for name in names:
@@ -45,8 +47,6 @@ class ZENITH_PT_quality(_Properties, bpy.types.Panel):
         self.layout.prop(context.scene.zenith, "custom_quality", text="")
 
     def draw(self, context):
-        from ..addon.properties import QUALITY_KNOBS
-
         props = context.scene.zenith
         layout = self.layout
         layout.use_property_split = True

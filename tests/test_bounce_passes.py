@@ -34,13 +34,13 @@ def point_light(location, power=100.0):
 
 
 def bake(tmp_path, name, bounces, source="auto"):
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
     from bl_ext.user_default.zenith.addon.bake import BakeJob
 
     folder = tmp_path / name
     report = BakeJob(bpy.context, "preview", str(folder), bounces=bounces,
                      overrides={"bounce_source": source}).run_blocking()
-    return writeback.read_exr(str(folder / "Scene_lightmap.1001.exr"))[..., :3], report
+    return exr.read_exr(str(folder / "Scene_lightmap.1001.exr"))[..., :3], report
 
 
 def test_sphere_bounces_from_lightmap_passes_are_rho_to_the_k_of_the_direct_flux(zenith, empty_scene, tmp_path):

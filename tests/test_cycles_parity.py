@@ -26,7 +26,7 @@ BOUNDS = {
 @pytest.mark.cycles
 @pytest.mark.parametrize("kind", list(BOUNDS))
 def test_direct_light_matches_cycles_diffuse_bake(zenith, empty_scene, tmp_path, kind):
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
 
     scene = empty_scene
     objects = small_room()
@@ -34,7 +34,7 @@ def test_direct_light_matches_cycles_diffuse_bake(zenith, empty_scene, tmp_path,
     scene.zenith.texel_density = 8.0
     scene.zenith.preset = "production"
     assert bpy.ops.zenith.bake(output=str(tmp_path)) == {"FINISHED"}
-    ours = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
+    ours = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
     height, width = ours.shape[:2]
     scene.zenith.show_baked = False  # Cycles must see the original shaders
     theirs = cycles_diffuse_bake(objects, "Lightmap", width, height, samples=256)

@@ -12,7 +12,7 @@ from scenes import add_light, cycles_diffuse_bake, object_texels, small_room
 @pytest.mark.cycles
 @pytest.mark.parametrize("bounces", [1, 3])
 def test_indirect_light_matches_cycles_direct_plus_indirect(zenith, empty_scene, tmp_path, bounces):
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
     from bl_ext.user_default.zenith.addon.bake import BakeJob
 
     objects = small_room()
@@ -20,7 +20,7 @@ def test_indirect_light_matches_cycles_direct_plus_indirect(zenith, empty_scene,
     empty_scene.zenith.texel_density = 8.0
     job = BakeJob(bpy.context, "preview", str(tmp_path), bounces=bounces)
     report = job.run_blocking()
-    ours = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
+    ours = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
     height, width = ours.shape[:2]
     empty_scene.zenith.show_baked = False
     theirs = cycles_diffuse_bake(objects, "Lightmap", width, height, samples=512, direct_only=False,
@@ -64,7 +64,7 @@ def test_a_textured_floor_bounces_its_texture_colour_onto_a_white_wall(zenith, e
     grey default (0.8, which read 2.3x, 2.2x and 11x Cycles' red, green and blue), per channel
     within 4.5% of Cycles' Diffuse bake (measured 1.017 / 1.030 / 1.026 at 256 samples,
     1.018 / 1.023 / 1.022 at 1024)."""
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
     from bl_ext.user_default.zenith.addon.bake import BakeJob
     from scenes import diffuse_material, plane
 
@@ -81,7 +81,7 @@ def test_a_textured_floor_bounces_its_texture_colour_onto_a_white_wall(zenith, e
     assert empty_scene.render.engine == engine and "Zenith Surface Colour" not in bpy.data.images
     added = {n.name for n in floor.material_slots[0].material.node_tree.nodes} - nodes
     assert added and all(name.startswith("Zenith ") for name in added), added
-    ours = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
+    ours = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
     height, width = ours.shape[:2]
     empty_scene.zenith.show_baked = False
     theirs = cycles_diffuse_bake([floor, wall], "Lightmap", width, height, samples=256, direct_only=False,
@@ -97,7 +97,7 @@ def test_a_textured_emitter_lights_the_room_with_its_texture_s_power(zenith, emp
     """A ceiling panel whose Emission Color is a black and white checker: it emits half the
     power its socket's constant colour would, and the direct light it casts on the room is
     Cycles' within 3% in the mean."""
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
     from bl_ext.user_default.zenith.addon.bake import BakeJob
     from scenes import emission_material, plane
 
@@ -112,7 +112,7 @@ def test_a_textured_emitter_lights_the_room_with_its_texture_s_power(zenith, emp
     tree.links.new(checker.outputs["Color"], tree.nodes["Emission"].inputs["Color"])
     empty_scene.zenith.texel_density = 8.0
     BakeJob(bpy.context, "preview", str(tmp_path), bounces=0).run_blocking()
-    ours = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
+    ours = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
     height, width = ours.shape[:2]
     empty_scene.zenith.show_baked = False
     theirs = cycles_diffuse_bake(objects + [panel], "Lightmap", width, height, samples=256)[..., :3]

@@ -9,7 +9,7 @@ from scenes import add_light, box, cycles_diffuse_bake, diffuse_material, erode,
 
 
 def test_evsm_preview_in_materials_matches_ray_traced_sun_light(zenith, empty_scene, tmp_path):
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
 
     albedo = 0.5
     mat = diffuse_material("M", (albedo,) * 3)
@@ -20,7 +20,7 @@ def test_evsm_preview_in_materials_matches_ray_traced_sun_light(zenith, empty_sc
     sun.rotation_euler = (math.radians(35), 0, math.radians(30))
     empty_scene.zenith.texel_density = 8.0
     assert bpy.ops.zenith.bake(output=str(tmp_path)) == {"FINISHED"}  # preview preset: rays
-    lightmap = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., 0]
+    lightmap = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., 0]
     empty_scene.zenith.show_baked = False
     assert bpy.ops.zenith.shadow_preview(output=str(tmp_path)) == {"FINISHED"}
     h, w = lightmap.shape

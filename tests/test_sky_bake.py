@@ -12,7 +12,7 @@ from test_workflow import run_cli
 
 def test_static_uniform_sky_lights_an_open_plane_with_its_radiance(zenith, empty_scene, tmp_path):
     """A uniform sky of radiance L over an unoccluded upward plane: E = pi L, so a texel holds L."""
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
     from bl_ext.user_default.zenith.addon.bake import BakeJob
     from bl_ext.user_default.zenith.kernels import skylight
 
@@ -23,14 +23,14 @@ def test_static_uniform_sky_lights_an_open_plane_with_its_radiance(zenith, empty
     job = BakeJob(bpy.context, "preview", str(tmp_path), sky=spec)
     report = job.run_blocking()
     assert "sky" in report["phase_seconds"]
-    page = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
+    page = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
     texels = page[job.result.coverage[0]]
     np.testing.assert_allclose(texels.mean(axis=0), radiance, rtol=0.01)
     assert bpy.data.worlds.get("Zenith Sky") is not None and empty_scene.world.name == "Zenith Sky"
 
 
 def test_prt_bake_relights_with_the_time_of_day_and_clear_removes_it(zenith, empty_scene, tmp_path):
-    from bl_ext.user_default.zenith.addon import skylight as sky_addon
+    from bl_ext.user_default.zenith.addon import sky_prt
 
     mat = diffuse_material("M")
     plane("Floor", (4, 4), (0, 0, 0), material=mat)
@@ -46,9 +46,9 @@ def test_prt_bake_relights_with_the_time_of_day_and_clear_removes_it(zenith, emp
     bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "baked.blend"))
     scene = bpy.context.scene
     assert scene.zenith.time_of_day == 9.0
-    morning = np.array(sky_addon.group_coefficients())
+    morning = np.array(sky_prt.group_coefficients())
     scene.zenith.time_of_day = 17.0  # no re-bake: only the node group's SH changes
-    evening = np.array(sky_addon.group_coefficients())
+    evening = np.array(sky_prt.group_coefficients())
     assert np.abs(morning - evening).max() > 1e-3 * np.abs(morning).max()
     bpy.ops.zenith.clear()
     mat = bpy.data.materials["M"]

@@ -1,4 +1,4 @@
-"""The sky image in Blender (addon/sky.py): its mapping, its EXR, the World that shows it, and
+"""The sky image in Blender (addon/sky_world.py): its mapping, its EXR, the World that shows it, and
 Cycles' Diffuse bake under it against Zenith's PRT sky light."""
 
 import argparse
@@ -25,47 +25,47 @@ def sun(elevation, azimuth):
 
 
 def test_pixel_directions_invert_blenders_equirectangular_mapping(zenith):
-    from bl_ext.user_default.zenith.addon import sky
+    from bl_ext.user_default.zenith.addon import sky_world
 
     width, height = 64, 32
-    d = sky.equirect_directions(width, height)
+    d = sky_world.equirect_directions(width, height)
     u, v = blender_uv(d)
     np.testing.assert_allclose(u, ((np.arange(width) + 0.5) / width)[None].repeat(height, 0), atol=1e-12)
     np.testing.assert_allclose(v, ((np.arange(height) + 0.5) / height)[:, None].repeat(width, 1), atol=1e-12)
-    assert sky.equirect_solid_angles(width, height).sum() * width == pytest.approx(4 * np.pi, rel=1e-12)
+    assert sky_world.equirect_solid_angles(width, height).sum() * width == pytest.approx(4 * np.pi, rel=1e-12)
     # North (+Y) a quarter of the way across, east (+X) in the middle, south at three quarters.
     for azimuth, expected_u in ((0.0, 0.25), (90.0, 0.5), (180.0, 0.75)):
-        assert sky.equirect_uv(sun(0.0, azimuth))[0] == pytest.approx(expected_u)
+        assert sky_world.equirect_uv(sun(0.0, azimuth))[0] == pytest.approx(expected_u)
 
 
 def test_sky_exr_round_trips_at_float_precision(zenith, tmp_path):
-    from bl_ext.user_default.zenith.addon import sky, writeback
+    from bl_ext.user_default.zenith.addon import exr, sky_world
 
-    pixels = sky.sky_image("atmosphere", 64, 20.0, 135.0, table_sizes="draft", cache_dir=str(tmp_path / "cache"))
+    pixels = sky_world.sky_image("atmosphere", 64, 20.0, 135.0, table_sizes="draft", cache_dir=str(tmp_path / "cache"))
     assert pixels.shape == (32, 64, 3) and pixels.dtype == np.float32
     assert np.isfinite(pixels).all() and pixels.min() >= 0 and pixels.max() > 0
-    path = sky.write_sky_exr(str(tmp_path / "out" / "sky.exr"), pixels)
-    np.testing.assert_array_equal(writeback.read_exr(path), pixels)  # float, not half: bit exact
-    oiio = writeback._oiio()
+    path = sky_world.write_sky_exr(str(tmp_path / "out" / "sky.exr"), pixels)
+    np.testing.assert_array_equal(exr.read_exr(path), pixels)  # float, not half: bit exact
+    oiio = exr._oiio()
     image = oiio.ImageInput.open(path)
     assert str(image.spec().format) == "float"
     image.close()
 
 
 def test_uniform_cie_sky_is_one_above_the_horizon_and_zero_below(zenith):
-    from bl_ext.user_default.zenith.addon import sky
+    from bl_ext.user_default.zenith.addon import sky_world
 
-    pixels = sky.sky_image("cie", 128, 40.0, 200.0, cie_type=5)
+    pixels = sky_world.sky_image("cie", 128, 40.0, 200.0, cie_type=5)
     np.testing.assert_array_equal(pixels[32:], 1.0)  # rows from the bottom: the top half is the sky
     np.testing.assert_array_equal(pixels[:32], 0.0)
 
 
 def test_clear_sky_is_brightest_at_the_sun_where_blender_maps_it(zenith):
-    from bl_ext.user_default.zenith.addon import sky
+    from bl_ext.user_default.zenith.addon import sky_world
 
     width, height = 512, 256
     elevation, azimuth = 30.0, 120.0  # east-south-east
-    pixels = sky.sky_image("cie", width, elevation, azimuth, cie_type=12)[..., 0]
+    pixels = sky_world.sky_image("cie", width, elevation, azimuth, cie_type=12)[..., 0]
     row, col = np.unravel_index(np.argmax(pixels), pixels.shape)
     u, v = blender_uv(sun(elevation, azimuth))
     assert abs(col - (u * width - 0.5)) <= 2 and abs(row - (v * height - 0.5)) <= 2
@@ -74,12 +74,12 @@ def test_clear_sky_is_brightest_at_the_sun_where_blender_maps_it(zenith):
 
 
 def test_world_setup_is_idempotent_and_shows_the_image(zenith, empty_scene, tmp_path):
-    from bl_ext.user_default.zenith.addon import sky
+    from bl_ext.user_default.zenith.addon import sky_world
 
-    path = sky.write_sky_exr(str(tmp_path / "sky.exr"), sky.sky_image("cie", 32, 40.0, 0.0, cie_type=5))
-    world = sky.set_world_background(empty_scene, path, strength=2.0)
+    path = sky_world.write_sky_exr(str(tmp_path / "sky.exr"), sky_world.sky_image("cie", 32, 40.0, 0.0, cie_type=5))
+    world = sky_world.set_world_background(empty_scene, path, strength=2.0)
     state = (len(bpy.data.worlds), len(bpy.data.images), len(world.node_tree.nodes), len(world.node_tree.links))
-    again = sky.set_world_background(empty_scene, path, strength=3.0)
+    again = sky_world.set_world_background(empty_scene, path, strength=3.0)
     assert again == world and empty_scene.world == world and world.name == "Zenith Sky"
     assert (len(bpy.data.worlds), len(bpy.data.images), len(world.node_tree.nodes),
             len(world.node_tree.links)) == state
@@ -108,13 +108,13 @@ def world_triangles(ob):
 
 @pytest.mark.cycles
 def test_cycles_reads_the_sky_image_the_way_zenith_writes_it(zenith, empty_scene, tmp_path):
-    from bl_ext.user_default.zenith.addon import sky
+    from bl_ext.user_default.zenith.addon import sky_world
 
     # Radiance 1 on the x > 0 half of the sphere plus 2 on the y > 0 half: a plane facing a
     # half-space h gets E / pi = (value inside h) + (half of the other term), distinct per side.
-    d = sky.equirect_directions(256, 128)
+    d = sky_world.equirect_directions(256, 128)
     radiance = (d[..., 0] > 0) + 2.0 * (d[..., 1] > 0)
-    sky.set_world_background(empty_scene, sky.write_sky_exr(str(tmp_path / "halves.exr"),
+    sky_world.set_world_background(empty_scene, sky_world.write_sky_exr(str(tmp_path / "halves.exr"),
                                                             np.repeat(radiance[..., None], 3, 2)))
     ob = plane_facing((0, 0, 0))
     for rotation, expected in (((0, math.pi / 2, 0), 2.0), ((0, -math.pi / 2, 0), 1.0),
@@ -136,12 +136,12 @@ PARITY = [(5, 0.0, 1.0, 0.01), (5, 60.0, 0.75, 0.01), (12, 60.0, 1.4868, 0.015)]
 @pytest.mark.parametrize("cie_type, tilt, expected, tolerance", PARITY)
 def test_world_sky_diffuse_bake_matches_prt_sky_light(zenith, empty_scene, tmp_path, cie_type, tilt, expected,
                                                       tolerance):
-    from bl_ext.user_default.zenith.addon import sky
+    from bl_ext.user_default.zenith.addon import sky_world
     from bl_ext.user_default.zenith.kernels import prt
     from bl_ext.user_default.zenith.kernels.raytrace import Tracer
 
-    pixels = sky.sky_image("cie", 512, 35.0, 120.0, cie_type=cie_type)
-    sky.set_world_background(empty_scene, sky.write_sky_exr(str(tmp_path / "sky.exr"), pixels))
+    pixels = sky_world.sky_image("cie", 512, 35.0, 120.0, cie_type=cie_type)
+    sky_world.set_world_background(empty_scene, sky_world.write_sky_exr(str(tmp_path / "sky.exr"), pixels))
     ob = plane_facing((math.radians(tilt), 0, math.radians(-30)))
     # The world is light Cycles' bake counts as Direct; a lone plane has no Indirect.
     theirs = cycles_diffuse_bake([ob], "UVMap", 8, 8, samples=128, direct_only=True)[..., :3]
@@ -153,7 +153,7 @@ def test_world_sky_diffuse_bake_matches_prt_sky_light(zenith, empty_scene, tmp_p
     points = vertices.mean(axis=0) + (np.random.default_rng(0).random((16, 1)) - 0.5) * (vertices[0] - vertices[2])
     normals = np.tile(normal, (16, 1))
     transfer = prt.transfer_vectors(Tracer(vertices, triangles), points, normals, normals, bands=3, rays=1024)
-    ours = prt.sky_irradiance(transfer, sky.project_sky_image(pixels, 3))
+    ours = prt.sky_irradiance(transfer, sky_world.project_sky_image(pixels, 3))
     print(f"CIE {cie_type} tilt {tilt:g}: Cycles {theirs.mean():.4f}, PRT (3 bands) {ours.mean():.4f}, "
           f"expected {expected}")
     assert theirs.mean() == pytest.approx(expected, abs=tolerance * expected)
@@ -169,27 +169,27 @@ class _Parser(argparse.ArgumentParser):
 
 
 def sky_command(argv):
-    from bl_ext.user_default.zenith.addon import sky
+    from bl_ext.user_default.zenith.addon import sky_options
 
     parser = _Parser(prog="zenith")
-    sky.add_sky_parser(parser.add_subparsers(dest="command", required=True))
-    return sky.run_sky(parser.parse_args(["sky"] + argv))
+    sky_options.add_sky_parser(parser.add_subparsers(dest="command", required=True))
+    return sky_options.run_sky(parser.parse_args(["sky"] + argv))
 
 
 def test_sky_command_writes_the_exr_and_rejects_bad_values_in_one_line(zenith, tmp_path):
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
     from bl_ext.user_default.zenith.kernels.scene import BakeError
 
     out = tmp_path / "uniform.exr"
     assert sky_command(["--out", str(out), "--resolution", "64", "--cie-type", "5", "--sun", "40,90"]) == 0
-    pixels = writeback.read_exr(str(out))
+    pixels = exr.read_exr(str(out))
     assert pixels.shape == (32, 64, 3)
     np.testing.assert_array_equal(pixels[16:], 1.0)
     out = tmp_path / "mars.exr"
     assert sky_command(["--out", str(out), "--resolution", "16", "--sky", "atmosphere", "--atmosphere", "mars",
                         "--altitude", "2000", "--sun", "10,270", "--tables", "draft",
                         "--cache-dir", str(tmp_path / "cache")]) == 0
-    assert np.isfinite(writeback.read_exr(str(out))).all()
+    assert np.isfinite(exr.read_exr(str(out))).all()
     for bad, message in ((["--sun", "40"], "ELEVATION,AZIMUTH"), (["--sun", "95,0"], "outside -90..90"),
                          (["--cie-type", "16"], "1..15"), (["--resolution", "abc"], "not a number"),
                          (["--resolution", "63"], "even"), (["--atmosphere", "venus"], "unknown atmosphere"),

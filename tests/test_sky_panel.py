@@ -13,7 +13,7 @@ from test_workflow import run_cli
 
 
 def test_the_panel_exposes_every_atmosphere_parameter_and_presets_load_exactly(zenith, empty_scene):
-    from bl_ext.user_default.zenith.addon import properties, skylight
+    from bl_ext.user_default.zenith.addon import properties, sky_settings
     from bl_ext.user_default.zenith.kernels import atmosphere, skylight as sky_model
 
     exposed = {field for _, field, _ in properties.ATMOSPHERE_PROPERTIES} | {"mu_s_min"}  # twilight_limit
@@ -22,22 +22,22 @@ def test_the_panel_exposes_every_atmosphere_parameter_and_presets_load_exactly(z
     sky.mode = "ATMOSPHERE"
     for name, params in atmosphere.PRESETS.items():
         sky.atmosphere = name  # loads the preset into the fields
-        spec = skylight.spec_from_scene(empty_scene)
+        spec = sky_settings.spec_from_scene(empty_scene)
         assert spec.atmosphere == name and spec.atmosphere_overrides == ()  # float32 fields read back as the preset
         assert spec.atmosphere_parameters() == params
     sky.atmosphere = "mars"
     sky.mie_g = 0.5
     sky.rayleigh_scattering = (1.0, 2.0, 3.0)  # per megametre
-    params = skylight.spec_from_scene(empty_scene).atmosphere_parameters()
+    params = sky_settings.spec_from_scene(empty_scene).atmosphere_parameters()
     assert params.mie_g == pytest.approx(0.5) and params.bottom_radius == atmosphere.PRESETS["mars"].bottom_radius
     np.testing.assert_allclose(params.rayleigh_scattering, (1e-6, 2e-6, 3e-6), rtol=1e-6)
     sky.top_radius = sky.bottom_radius - 1.0
     with pytest.raises(Exception, match="top_radius"):
-        skylight.spec_from_scene(empty_scene)
+        sky_settings.spec_from_scene(empty_scene)
 
 
 def test_a_spec_round_trips_through_the_panel(zenith, empty_scene):
-    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.addon import sky_settings
     from bl_ext.user_default.zenith.kernels import skylight as sky_model
 
     placed = sky_model.SkySpec.from_time(-33.9, 18.4, "2024-12-21 17:30", 2.0, kind="cie", cie_type=7, bands=4,
@@ -46,10 +46,10 @@ def test_a_spec_round_trips_through_the_panel(zenith, empty_scene):
     by_angles = sky_model.SkySpec(kind="atmosphere", sun_elevation_deg=-4.0, sun_azimuth_deg=271.0, altitude=120.0,
                                   window="hann", sun_light=True, degree=9, atmosphere="alien")
     for spec in (placed, by_angles):
-        skylight.spec_to_scene(empty_scene, spec)
+        sky_settings.spec_to_scene(empty_scene, spec)
         if spec.time_hours is not None:
             empty_scene.zenith.time_of_day = spec.time_hours
-        back = skylight.spec_from_scene(empty_scene)
+        back = sky_settings.spec_from_scene(empty_scene)
         for f in dataclasses.fields(spec):
             a, b = getattr(spec, f.name), getattr(back, f.name)
             if f.name == "atmosphere_overrides":
@@ -60,8 +60,8 @@ def test_a_spec_round_trips_through_the_panel(zenith, empty_scene):
                 assert b == pytest.approx(a, abs=1e-4), f.name
             else:
                 assert a == b, f.name
-    skylight.spec_to_scene(empty_scene, None)
-    assert skylight.spec_from_scene(empty_scene) is None
+    sky_settings.spec_to_scene(empty_scene, None)
+    assert sky_settings.spec_from_scene(empty_scene) is None
 
 
 def _open_floor(size=4.0, albedo=0.8):
@@ -72,7 +72,6 @@ def test_the_atmosphere_drives_the_sun_light_and_the_bake_sees_it(zenith, empty_
     """An open floor under the atmosphere with the sun driven: the sun light points at the sun,
     its strength x colour is F T (the atmosphere's transmittance), and the texel holds
     (E_sun sin(elevation) + E_sky) / pi with E_sky the cosine lobe against the sky's SH."""
-    from bl_ext.user_default.zenith.addon import skylight
     from bl_ext.user_default.zenith.addon.bake import BakeJob
     from bl_ext.user_default.zenith.kernels import atmosphere, sh, skylight as sky_model
 
@@ -115,7 +114,6 @@ def test_the_atmosphere_drives_the_sun_light_and_the_bake_sees_it(zenith, empty_
 
 
 def test_a_users_sun_is_driven_and_put_back_when_the_bake_fails(zenith, empty_scene, tmp_path):
-    from bl_ext.user_default.zenith.addon import skylight
     from bl_ext.user_default.zenith.addon.bake import BakeJob
 
     _open_floor()
@@ -181,7 +179,7 @@ def _object_texels(job, ob):
 def test_no_sky_pages_or_nodes_for_what_the_sky_cannot_reach(zenith, empty_scene, tmp_path):
     """A crate shut in a closed box and a floor in the open: a PRT bake wires the sky into the
     floor's material only and says which object the sky cannot reach."""
-    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.addon import sky_prt
     from bl_ext.user_default.zenith.addon.bake import BakeJob
     from bl_ext.user_default.zenith.kernels import skylight as sky_model
 
@@ -195,8 +193,8 @@ def test_no_sky_pages_or_nodes_for_what_the_sky_cannot_reach(zenith, empty_scene
     job.run_blocking()
     assert job.result.stats["sky_unreached_objects"] == ["Crate"]
     nodes = lambda name: bpy.data.materials[name].node_tree.nodes
-    assert nodes("Floor").get(skylight.GROUP_NODE) is not None
-    assert nodes("Crate").get(skylight.GROUP_NODE) is None
+    assert nodes("Floor").get(sky_prt.GROUP_NODE) is not None
+    assert nodes("Crate").get(sky_prt.GROUP_NODE) is None
     assert _object_texels(job, bpy.data.objects["Crate"]).max() == 0.0  # and it stays dark
 
 
@@ -223,7 +221,7 @@ def test_the_time_of_day_moves_the_driven_sun_and_update_sky_relights_without_a_
     """A relightable bake with the sun driven: scrubbing the time moves the sun light to the
     solar position of that time with the atmosphere's irradiance (from the fit's table), and
     Update Sky puts a changed sky into the PRT group without touching the lightmaps."""
-    from bl_ext.user_default.zenith.addon import skylight
+    from bl_ext.user_default.zenith.addon import sky_prt, sky_relight, sky_settings
     from bl_ext.user_default.zenith.addon.bake import BakeJob
     from bl_ext.user_default.zenith.kernels import skylight as sky_model
 
@@ -243,17 +241,17 @@ def test_the_time_of_day_moves_the_driven_sun_and_update_sky_relights_without_a_
         exact = sky_model.sun_irradiance(spec, cache_dir=job.cache_dir)[0]
         np.testing.assert_allclose(np.array(sun.data.color) * sun.data.energy, exact, rtol=2e-3)
     lightmap = job.result.pages[0].copy()
-    before = skylight.group_coefficients().copy()
+    before = sky_prt.group_coefficients().copy()
     sky.cie_type = 1  # overcast
     assert bpy.ops.zenith.update_sky() == {"FINISHED"}
-    spec = skylight.spec_from_scene(empty_scene)
-    np.testing.assert_allclose(skylight.group_coefficients(), sky_model.sky_fit_table(spec).for_spec(spec),
+    spec = sky_settings.spec_from_scene(empty_scene)
+    np.testing.assert_allclose(sky_prt.group_coefficients(), sky_model.sky_fit_table(spec).for_spec(spec),
                                rtol=1e-6, atol=1e-9)
-    assert np.abs(skylight.group_coefficients() - before).max() > 1e-3 * np.abs(before).max()
-    assert skylight.load_spec(empty_scene).cie_type == 1  # scrubbing keeps the new sky
-    from bl_ext.user_default.zenith.addon import writeback
+    assert np.abs(sky_prt.group_coefficients() - before).max() > 1e-3 * np.abs(before).max()
+    assert sky_relight.load_spec(empty_scene).cie_type == 1  # scrubbing keeps the new sky
+    from bl_ext.user_default.zenith.addon import exr
 
-    np.testing.assert_allclose(writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3],
+    np.testing.assert_allclose(exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3],
                                lightmap, rtol=1e-3, atol=1e-4)  # half floats on disk
     sky.bands = 5
     with pytest.raises(RuntimeError, match="re-bake"):
@@ -284,8 +282,8 @@ def _relightable_floor_under_a_camera(scene, tmp_path, rho):
 def test_eevee_and_cycles_renders_follow_the_time_of_day(zenith, empty_scene, tmp_path):
     """Both engines read the sky SH from the scene's properties: an open floor of albedo rho
     baked relightable renders rho E(up)/pi at each time, E from the group's coefficients."""
-    from bl_ext.user_default.zenith.addon import skylight
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import sky_prt
+    from bl_ext.user_default.zenith.addon import exr
     from bl_ext.user_default.zenith.kernels import sh, skylight as sky_model
 
     rho = 0.5
@@ -297,10 +295,10 @@ def test_eevee_and_cycles_renders_follow_the_time_of_day(zenith, empty_scene, tm
         scene.render.engine = engine
         for hours in times:
             scene.zenith.time_of_day = hours
-            expected = rho * sh.irradiance(skylight.group_coefficients(), np.array([[0.0, 0.0, 1.0]]))[0] / np.pi
+            expected = rho * sh.irradiance(sky_prt.group_coefficients(), np.array([[0.0, 0.0, 1.0]]))[0] / np.pi
             scene.render.filepath = str(tmp_path / f"{engine}_{hours}.exr")
             bpy.ops.render.render(write_still=True)
-            pixel = writeback.read_exr(scene.render.filepath)[8, 8, :3]
+            pixel = exr.read_exr(scene.render.filepath)[8, 8, :3]
             print(f"{engine} at {hours} h: rendered / expected {pixel / expected}")
             np.testing.assert_allclose(pixel, expected, rtol=0.02)
 
@@ -308,7 +306,7 @@ def test_eevee_and_cycles_renders_follow_the_time_of_day(zenith, empty_scene, tm
 def test_the_world_follows_the_time_of_day_of_a_relightable_bake(zenith, empty_scene, tmp_path):
     """After a PRT bake, changing the Time of Day puts that time's sky into the World (a live
     256 x 128 image): its SH projection is the sky light the materials get at that time."""
-    from bl_ext.user_default.zenith.addon import sky, skylight
+    from bl_ext.user_default.zenith.addon import sky_prt, sky_world
     from bl_ext.user_default.zenith.addon.bake import BakeJob
     from bl_ext.user_default.zenith.kernels import skylight as sky_model
 
@@ -317,19 +315,19 @@ def test_the_world_follows_the_time_of_day_of_a_relightable_bake(zenith, empty_s
                                        table_sizes="draft", prt=True)
     BakeJob(bpy.context, "draft", str(tmp_path), sky=spec).run_blocking()
     texture = next(n for n in empty_scene.world.node_tree.nodes if n.bl_idname == "ShaderNodeTexEnvironment")
-    assert texture.image.name == sky.IMAGE_NAME  # the baked EXR
+    assert texture.image.name == sky_world.IMAGE_NAME  # the baked EXR
     empty_scene.zenith.time_of_day = 18.5
     image = texture.image
-    assert image.name == skylight.LIVE_WORLD_IMAGE and tuple(image.size) == (256, 128)
+    assert image.name == sky_world.LIVE_WORLD_IMAGE and tuple(image.size) == (256, 128)
     pixels = np.empty(256 * 128 * 4, np.float32)
     image.pixels.foreach_get(pixels)
-    world_sh = sky.project_sky_image(pixels.reshape(128, 256, 4)[..., :3], bands=3)
-    group_sh = skylight.group_coefficients()
+    world_sh = sky_world.project_sky_image(pixels.reshape(128, 256, 4)[..., :3], bands=3)
+    group_sh = sky_prt.group_coefficients()
     error = np.linalg.norm(world_sh - group_sh) / np.linalg.norm(group_sh)
     print(f"World at 18:30 against the materials' sky SH: relative error {error:.4f}")
     assert error < 0.02
     assert bpy.ops.zenith.update_sky() == {"FINISHED"}  # back to a full-size image on disk
-    assert texture.image.name == sky.IMAGE_NAME
+    assert texture.image.name == sky_world.IMAGE_NAME
 
 
 def test_sky_light_through_the_hole_of_an_integrating_sphere_bounces_as_the_closed_form(zenith, empty_scene,
@@ -381,7 +379,7 @@ def test_sky_light_through_the_hole_of_an_integrating_sphere_bounces_as_the_clos
 def test_an_animation_render_relights_every_frame(zenith, empty_scene, tmp_path):
     """With the Time of Day keyframed, a Cycles animation render of a PRT bake shows each
     frame's sky (the frame handler writes the coefficients while the render runs)."""
-    from bl_ext.user_default.zenith.addon import skylight, writeback
+    from bl_ext.user_default.zenith.addon import exr, sky_relight
     from bl_ext.user_default.zenith.kernels import sh, skylight as sky_model
 
     rho = 0.5
@@ -394,10 +392,10 @@ def test_an_animation_render_relights_every_frame(zenith, empty_scene, tmp_path)
         scene.keyframe_insert("zenith.time_of_day", frame=frame)
     scene.frame_start, scene.frame_end = 1, 2
     scene.render.filepath = str(tmp_path / "frame_")
-    skylight.register_time_handler()  # the add-on's own (registering again is a no-op)
+    sky_relight.register_time_handler()  # the add-on's own (registering again is a no-op)
     bpy.ops.render.render(animation=True)
     for frame, hours in times.items():
-        pixel = writeback.read_exr(str(tmp_path / f"frame_{frame:04d}.exr"))[8, 8, :3]
+        pixel = exr.read_exr(str(tmp_path / f"frame_{frame:04d}.exr"))[8, 8, :3]
         at = spec.at_time(hours)
         expected = rho * sh.irradiance(sky_model.sky_fit_table(at).for_spec(at), np.array([[0.0, 0.0, 1.0]]))[0] / np.pi
         np.testing.assert_allclose(pixel, expected, rtol=0.02)

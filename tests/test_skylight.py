@@ -1,4 +1,4 @@
-"""Sky light (kernels/skylight.py, addon/skylight.py): closed forms, the CIE sky's level from the
+"""Sky light (kernels/skylight.py, addon/sky_prt.py, addon/sky_relight.py): closed forms, the CIE sky's level from the
 atmosphere, the time-of-day fit against direct projection, Cycles parity per SH order, and the
 PRT node group relighting a material when the time of day changes."""
 
@@ -230,11 +230,11 @@ def test_static_sky_light_matches_cycles_diffuse_bake_under_the_same_world_sky(z
     spec = skylight.SkySpec.from_time(48.85, 2.35, "2024-06-21 16:00", 2.0, kind="cie", cie_type=12, **DRAFT)
     objects = parity_scene()
     bpy.context.view_layer.update()
-    # The World: addon/sky.py's CIE image (L / Lz) times Lz, in sky_sh's radiance units.
-    from bl_ext.user_default.zenith.addon import skylight as sky_addon
+    # The World: addon/sky_world.py's CIE image (L / Lz) times Lz, in sky_sh's radiance units.
+    from bl_ext.user_default.zenith.addon import sky_world
     from bl_ext.user_default.zenith.kernels import skylight as installed
 
-    world = sky_addon.set_sky_world(empty_scene, installed.SkySpec.from_json(spec.to_json()),
+    world = sky_world.set_sky_world(empty_scene, installed.SkySpec.from_json(spec.to_json()),
                                     str(tmp_path / "sky.exr"), resolution=1024)
     image = world.node_tree.nodes["Zenith Sky"].image
     pixels = np.empty(image.size[0] * image.size[1] * 4, np.float32)
@@ -293,30 +293,30 @@ def test_static_sky_light_matches_cycles_diffuse_bake_under_the_same_world_sky(z
 
 
 def test_transfer_pages_are_float_udim_tiles_of_three_coefficients(zenith, tmp_path):
-    from bl_ext.user_default.zenith.addon import skylight as sky_addon
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import sky_prt
+    from bl_ext.user_default.zenith.addon import exr
 
     rng = np.random.default_rng(0)
     pages = [rng.normal(size=(8, 16, 9)).astype(np.float32), rng.normal(size=(4, 4, 9)).astype(np.float32)]
-    files = sky_addon.write_transfer_pages(str(tmp_path), "Scene_lightmap", pages)
+    files = sky_prt.write_transfer_pages(str(tmp_path), "Scene_lightmap", pages)
     assert [[os.path.basename(f) for f in group] for group in files] == [
         [f"Scene_lightmap_prt{g}.{tile}.exr" for tile in (1001, 1002)] for g in range(3)]
     for g in range(3):
         for p, page in enumerate(pages):
-            np.testing.assert_array_equal(writeback.read_exr(files[g][p]), page[..., 3 * g:3 * g + 3])  # float32
+            np.testing.assert_array_equal(exr.read_exr(files[g][p]), page[..., 3 * g:3 * g + 3])  # float32
     # Four coefficients (2 bands) on one page: two files, the second zero-padded; the earlier
     # bake's second page and third group are gone, and no temporary file is left.
     small = [rng.normal(size=(4, 8, 4)).astype(np.float32)]
-    files = sky_addon.write_transfer_pages(str(tmp_path), "Scene_lightmap", small)
+    files = sky_prt.write_transfer_pages(str(tmp_path), "Scene_lightmap", small)
     assert len(files) == 2 and all(len(group) == 1 for group in files)
-    np.testing.assert_array_equal(writeback.read_exr(files[1][0])[..., 0], small[0][..., 3])
-    np.testing.assert_array_equal(writeback.read_exr(files[1][0])[..., 1:], 0.0)
+    np.testing.assert_array_equal(exr.read_exr(files[1][0])[..., 0], small[0][..., 3])
+    np.testing.assert_array_equal(exr.read_exr(files[1][0])[..., 1:], 0.0)
     assert sorted(os.listdir(tmp_path)) == ["Scene_lightmap_prt0.1001.exr", "Scene_lightmap_prt1.1001.exr"]
     # Interreflected transfer (H, W, K, 3): file g holds coefficient g's R, G, B.
     coloured = rng.normal(size=(4, 4, 4, 3)).astype(np.float32)
-    files = sky_addon.write_transfer_pages(str(tmp_path), "Coloured", [coloured])
+    files = sky_prt.write_transfer_pages(str(tmp_path), "Coloured", [coloured])
     assert len(files) == 4
-    np.testing.assert_array_equal(writeback.read_exr(files[2][0]), coloured[:, :, 2])
+    np.testing.assert_array_equal(exr.read_exr(files[2][0]), coloured[:, :, 2])
 
 
 class _Parser(argparse.ArgumentParser):
@@ -325,15 +325,15 @@ class _Parser(argparse.ArgumentParser):
 
 
 def test_bake_sky_options_give_the_sky_and_reject_bad_values_in_one_line(zenith):
-    from bl_ext.user_default.zenith.addon import skylight as sky_addon
+    from bl_ext.user_default.zenith.addon import sky_options
     from bl_ext.user_default.zenith.kernels.scene import BakeError as InstalledBakeError
 
     parser = _Parser(prog="zenith")
     bake = parser.add_subparsers(dest="command").add_parser("bake")
-    sky_addon.sky_cli_options(bake)
+    sky_options.add_bake_sky_options(bake)
 
     def spec(*argv, default=None):
-        return sky_addon.spec_from_args(parser.parse_args(["bake", *argv]), default)
+        return sky_options.spec_from_args(parser.parse_args(["bake", *argv]), default)
 
     assert spec() is None and spec("--sky", "none") is None
     s = spec("--sky", "cie", "--cie-type", "13", "--sun", "30,200", "--prt")
@@ -376,8 +376,8 @@ def floor_with_box(albedo):
 def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenith, empty_scene, tmp_path, coloured):
     import bpy
 
-    from bl_ext.user_default.zenith.addon import skylight as sky_addon
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import sky_prt, sky_relight
+    from bl_ext.user_default.zenith.addon import exr, writeback
     from bl_ext.user_default.zenith.kernels import skylight as installed
     from scenes import cycles_diffuse_bake, erode
 
@@ -399,27 +399,27 @@ def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenit
     page = np.zeros((size * size,) + transfer.shape[1:], np.float32)
     page[texel] = transfer
     folder = str(tmp_path)
-    images = sky_addon.load_transfer_images(
-        sky_addon.write_transfer_pages(folder, "Scene_lightmap", [page.reshape((size, size) + transfer.shape[1:])]))
+    images = sky_prt.load_transfer_images(
+        sky_prt.write_transfer_pages(folder, "Scene_lightmap", [page.reshape((size, size) + transfer.shape[1:])]))
     # A black lightmap under the sky light, written as float: Cycles reads a half-float EXR's
     # zeros as 2^-15 (measured), which would add 3e-5 to every texel here.
     first_tile = writeback.tile_path(folder, "Scene_lightmap", 0)
-    writeback.write_exr(first_tile, np.zeros((size, size, 3), np.float32), half=False)
+    exr.write_exr(first_tile, np.zeros((size, size, 3), np.float32), half=False)
     lightmap = writeback.load_lightmap_image(first_tile)
     material = floor.material_slots[0].material
-    sky_addon.wire_prt(material, images, "UVMap", bands=3, coloured=coloured, lightmap_image=lightmap)
-    sky_addon.wire_prt(material, images, "UVMap", bands=3, coloured=coloured)  # idempotent
+    sky_prt.wire_prt(material, images, "UVMap", bands=3, coloured=coloured, lightmap_image=lightmap)
+    sky_prt.wire_prt(material, images, "UVMap", bands=3, coloured=coloured)  # idempotent
     assert sum(n.bl_idname == "ShaderNodeGroup" for n in material.node_tree.nodes) == 1
 
     spec = installed.SkySpec.from_time(48.85, 2.35, "2024-06-21 10:00", 2.0, kind="cie", cie_type=12,
                                        table_sizes="draft", prt=True)
-    sky_addon.store_spec(scene, spec)
+    sky_relight.store_spec(scene, spec)
     # The animatable Time of Day property of the Zenith panel.
     scene.zenith.time_of_day = 10.0
     scene.keyframe_insert("zenith.time_of_day", frame=1)
     scene.zenith.time_of_day = 21.0
     scene.keyframe_insert("zenith.time_of_day", frame=21)
-    sky_addon.register_time_handler()
+    sky_relight.register_time_handler()
     try:
         results = []
         for frame, hours in ((1, 10.0), (21, 21.0)):
@@ -427,7 +427,7 @@ def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenit
             assert scene.zenith.time_of_day == pytest.approx(hours)
             expected_spec = spec.at_time(hours)
             coefficients = installed.sky_fit_table(expected_spec).for_spec(expected_spec)
-            np.testing.assert_allclose(sky_addon.group_coefficients(), coefficients, rtol=1e-6, atol=1e-9)
+            np.testing.assert_allclose(sky_prt.group_coefficients(), coefficients, rtol=1e-6, atol=1e-9)
             ours = albedo * np.maximum(prt.sky_irradiance(page.reshape(-1, *transfer.shape[1:]), coefficients), 0)
             baked = cycles_diffuse_bake([floor], "UVMap", size, size, samples=1, bake_type="EMIT")[..., :3]
             results.append((baked.reshape(-1, 3), ours))
@@ -436,7 +436,7 @@ def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenit
             scene.zenith.time_of_day = 8.0 + 0.5 * k  # its update relights the group
         per_frame_ms = (time.perf_counter() - t) / 20 * 1e3
     finally:
-        sky_addon.unregister_time_handler()
+        sky_relight.unregister_time_handler()
     inner = erode(np.ones((size, size), bool), 1).ravel()
     for baked, ours in results:
         rel = np.sqrt(np.mean((baked[inner] - ours[inner]) ** 2)) / ours[inner].mean()
@@ -447,13 +447,13 @@ def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenit
     assert abs(evening.mean() / morning.mean() - 1) > 0.3  # the time of day relit the floor
     assert not any(f.__name__ == "_on_frame_change" for f in bpy.app.handlers.frame_change_post)
     nodes = material.node_tree.nodes
-    sky_addon.unwire_prt(material)  # a static re-bake: the lightmap alone feeds the emission again
-    assert sky_addon.GROUP_NODE not in nodes and sky_addon.ADD_NODE not in nodes
+    sky_prt.unwire_prt(material)  # a static re-bake: the lightmap alone feeds the emission again
+    assert sky_prt.GROUP_NODE not in nodes and sky_prt.ADD_NODE not in nodes
     assert nodes["Zenith Emission"].inputs["Color"].links[0].from_node == nodes["Zenith Albedo x Light"]
     writeback.unwire_material(material)
     assert not any(n.name.startswith("Zenith ") for n in nodes)
-    sky_addon.clear_prt(scene)
-    assert bpy.data.node_groups.get(sky_addon.GROUP_NAME) is None and sky_addon.SKY_KEY not in scene
+    sky_relight.clear_sky(scene)
+    assert bpy.data.node_groups.get(sky_prt.GROUP_NAME) is None and sky_relight.SKY_KEY not in scene
 
 
 @pytest.mark.parametrize("kind", ["uniform", "cie"])

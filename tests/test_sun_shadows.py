@@ -13,12 +13,12 @@ BOUNDS = {"pcf": 0.030, "vsm": 0.025, "esm": 0.018, "esm-log": 0.018, "evsm2": 0
 
 
 def bake_floor(zenith, tmp_path, **overrides):
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
     from bl_ext.user_default.zenith.addon.bake import BakeJob
 
     job = BakeJob(bpy.context, "preview", str(tmp_path), overrides=overrides)
     report = job.run_blocking()
-    page = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., 0]
+    page = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., 0]
     return page, job.result.coverage[0], report
 
 

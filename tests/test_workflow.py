@@ -70,8 +70,6 @@ def test_shared_material_shows_each_objects_own_light(empty_scene, tmp_path):
 
 
 def test_a_failed_bake_leaves_scene_and_earlier_lightmaps_untouched(zenith, empty_scene, tmp_path):
-    from bl_ext.user_default.zenith.addon import writeback
-
     small_room()
     light = add_light("POINT")
     assert bpy.ops.zenith.bake(output=str(tmp_path)) == {"FINISHED"}
@@ -168,7 +166,7 @@ def test_walls_do_not_leak_light_onto_their_dark_side(zenith, empty_scene, tmp_p
     Floor texels beyond the wall (in its shadow) and texels under the closed box
     must be black, also the ones whose texel square straddles the wall's foot.
     """
-    from bl_ext.user_default.zenith.addon import writeback
+    from bl_ext.user_default.zenith.addon import exr
 
     mat = diffuse_material("M")
     floor = plane("Floor", (8, 8), (0, 0, 0), material=mat)
@@ -180,7 +178,7 @@ def test_walls_do_not_leak_light_onto_their_dark_side(zenith, empty_scene, tmp_p
     sun.rotation_euler = (0, math.radians(50), 0)
     empty_scene.zenith.texel_density = 6.0
     assert bpy.ops.zenith.bake(output=str(tmp_path)) == {"FINISHED"}
-    page = writeback.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., 0]
+    page = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., 0]
     h, w = page.shape
     uv = uv_values(floor, "Lightmap").reshape(-1, 2)
     co = np.array([floor.data.vertices[l.vertex_index].co[:2] for l in floor.data.loops])

@@ -39,19 +39,19 @@ def add_cameras(views, lens=24.0):
     return cameras
 
 
-def _writeback():
-    """The installed extension's writeback module (tests), or the bench's loaded copy."""
+def _addon(name):
+    """The installed extension's addon module `name` (tests), or the bench's loaded copy."""
     import importlib
 
     try:
-        return importlib.import_module("bl_ext.user_default.zenith.addon.writeback")
+        return importlib.import_module(f"bl_ext.user_default.zenith.addon.{name}")
     except ImportError:
-        return importlib.import_module("zenith.addon.writeback")
+        return importlib.import_module(f"zenith.addon.{name}")
 
 
 def _read(path):
     """(H, W, 4) float32 pixels, rows from the top, of an EXR."""
-    return _writeback().read_exr(path)[::-1]
+    return _addon("exr").read_exr(path)[::-1]
 
 
 def _normal_material():
@@ -171,12 +171,12 @@ def extend_over_charts(page, covered, margin=4):
 
 def swap_lightmap_page(path, pixels):
     """Write ``pixels`` into the lightmap tile at ``path`` and reload the image; returns the old pixels."""
-    writeback = _writeback()
-    old = writeback.read_exr(path)
+    exr = _addon("exr")
+    old = exr.read_exr(path)
     new = old.copy()
     new[..., :3] = pixels
-    writeback.write_exr(path, new)
-    bpy.data.images[writeback.IMAGE_NAME].reload()
+    exr.write_exr(path, new)
+    bpy.data.images[_addon("writeback").IMAGE_NAME].reload()
     return old
 
 

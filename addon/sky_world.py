@@ -1,4 +1,5 @@
-"""The sky as an image: equirectangular EXR in Blender's own mapping, and the World that shows it.
+"""The sky's World: the sky as an equirectangular image in Blender's own mapping, its EXR, and the
+World that shows it (the baked image, or a small live one that follows the time of day).
 
 Mapping (the one Blender's Environment Texture node reads; Cycles
 intern/cycles/kernel/camera/projection.h direction_to_equirectangular, range
@@ -12,7 +13,7 @@ checks the orientation with a Cycles bake.) World frame as solar.py: +X east, +Y
 +Z up; sun azimuth in degrees clockwise from north (0 N, 90 E, 180 S, 270 W), elevation
 above the horizon.
 
-Pixels are (H, W, C) float32 rows from the bottom (writeback.py's convention), W = 2 H.
+Pixels are (H, W, C) float32 rows from the bottom (exr.py's convention), W = 2 H.
 Values: CIE skies give relative luminance L / Lz (zenith = 1, grey, 0 below the horizon);
 the atmosphere gives sky radiance in W/m^2/sr/nm per kernels.atmosphere.AtmosphereParameters
 (solar_irradiance at 680, 550, 440 nm as R, G, B), the sun disc excluded (it is the scene's
@@ -22,24 +23,23 @@ ground's own reflection is not in it).
 
 from __future__ import annotations
 
-import math
 import os
-import sys
-import tempfile
 
 import bpy
 import numpy as np
 
 from ..kernels import atmosphere as atmosphere_model
-from ..kernels import cie, sh
+from ..kernels import cie, sh, skylight
 from ..kernels.scene import BakeError
 from ..kernels.solar import sun_direction
-from . import writeback
+from . import exr
 
 WORLD_NAME = "Zenith Sky"
 IMAGE_NAME = "Zenith Sky"
 NODE_LABEL = "Zenith Sky"
 BACKGROUND_NODE = "Zenith Sky Background"
+LIVE_WORLD_IMAGE = "Zenith Sky Live"
+LIVE_WORLD_WIDTH = 256
 DIRECTIONS_PER_CHUNK = 1 << 17
 SKY_KINDS = ("atmosphere", "cie")
 
@@ -99,7 +99,8 @@ def project_sky_image(pixels, bands: int = 3) -> np.ndarray:
 # Sky images
 
 
-def _atmosphere_parameters(name):
+def atmosphere_parameters(name):
+    """AtmosphereParameters of a preset name (or the parameters themselves)."""
     if isinstance(name, atmosphere_model.AtmosphereParameters):
         return name
     if name not in atmosphere_model.PRESETS:
@@ -137,7 +138,7 @@ def sky_image(kind: str, resolution: int, sun_elevation_deg: float, sun_azimuth_
         if isinstance(table_sizes, str) and table_sizes not in atmosphere_model.TABLE_PRESETS:
             raise BakeError(f"unknown table sizes {table_sizes!r}; choose from "
                             f"{', '.join(atmosphere_model.TABLE_PRESETS)}")
-        tables = atmosphere_model.precompute(_atmosphere_parameters(atmosphere), table_sizes, cache_dir)
+        tables = atmosphere_model.precompute(atmosphere_parameters(atmosphere), table_sizes, cache_dir)
         for start in range(0, len(dirs), DIRECTIONS_PER_CHUNK):
             sl = slice(start, start + DIRECTIONS_PER_CHUNK)
             out[sl] = atmosphere_model.sky_radiance(tables, float(altitude), dirs[sl], sun)
@@ -155,7 +156,7 @@ def write_sky_exr(path: str, pixels: np.ndarray) -> str:
         os.makedirs(folder, exist_ok=True)
     except OSError as error:
         raise BakeError(f"folder {folder} cannot be created: {error.strerror}") from error
-    writeback.write_exr(path, np.asarray(pixels, np.float32), half=False)
+    exr.write_exr(path, np.asarray(pixels, np.float32), half=False)
     return path
 
 
@@ -223,87 +224,63 @@ def set_world_background(scene, exr_path: str, strength: float = 1.0):
     return world
 
 
-# ---------------------------------------------------------------------------------------------
-# Command line: zenith sky --out sky.exr [...]
+def sky_world_image(spec: skylight.SkySpec, resolution: int = 1024, cache_dir: str | None = None) -> np.ndarray:
+    """spec's sky as an equirectangular image (`sky_image`) (resolution / 2, resolution, 3) float32,
+    in radiance (the units of kernels.skylight.sky_sh): the CIE image L / Lz times Lz per channel,
+    the atmosphere image times strength."""
+    if spec.kind == "cie":
+        pixels = sky_image("cie", resolution, max(spec.sun_elevation_deg, 0.0), spec.sun_azimuth_deg,
+                               cie_type=spec.cie_type)
+        return pixels * skylight.zenith_radiance(spec, cache_dir).astype(np.float32)
+    if spec.kind == "atmosphere":
+        pixels = sky_image("atmosphere", resolution, spec.sun_elevation_deg, spec.sun_azimuth_deg,
+                               atmosphere=spec.atmosphere_parameters(), altitude=spec.altitude,
+                               table_sizes=spec.table_sizes,
+                               cache_dir=cache_dir)
+        return pixels * np.float32(spec.strength)
+    height = int(resolution) // 2
+    return np.full((height, int(resolution), 3), spec.strength, np.float32)
 
 
-def add_sky_parser(subparsers):
-    """Add the `sky` command to an argparse subparsers object; values are checked by run_sky,
-    so every bad value is a one-line BakeError whatever parser class holds it."""
-    s = subparsers.add_parser("sky", help="write the sky for one sun as an equirectangular EXR")
-    s.add_argument("--out", required=True, metavar="SKY.exr", help="EXR file to write")
-    s.add_argument("--resolution", default="1024", metavar="W", help="image width in pixels (height W/2)")
-    s.add_argument("--sky", default=None, metavar="atmosphere|cie", help="sky model (default atmosphere)")
-    s.add_argument("--cie-type", default=None, metavar="N", help="CIE standard sky 1..15 (default 12, clear)")
-    s.add_argument("--sun", default="45,180", metavar="E,A",
-                   help="sun elevation and azimuth in degrees, azimuth clockwise from north (+Y); "
-                        "a sun below the horizon needs the = form: --sun=-6,270")
-    s.add_argument("--altitude", default=None, metavar="METRES", help="viewer altitude (atmosphere)")
-    s.add_argument("--atmosphere", default=None, metavar="NAME",
-                   help=f"atmosphere preset: {', '.join(atmosphere_model.PRESETS)} (default earth)")
-    s.add_argument("--tables", default="preview", metavar="SIZE",
-                   help=f"atmosphere table sizes: {', '.join(atmosphere_model.TABLE_PRESETS)}")
-    s.add_argument("--cache-dir", default=None, metavar="DIR",
-                   help="where atmosphere tables are cached (default: the system's temporary folder)")
-    return s
+def set_sky_world(scene, spec: skylight.SkySpec, path: str, resolution: int = 1024, cache_dir: str | None = None):
+    """Write `sky_world_image` to path (float32 EXR) and show it as the scene's World, so Cycles
+    and Eevee light and show the sky the bake used (the sun disc stays the scene's sun light)."""
+    return set_world_background(scene, write_sky_exr(path, sky_world_image(spec, resolution, cache_dir)))
 
 
-def parse_number(text, what, kind=float):
-    try:
-        value = kind(str(text).strip())
-    except ValueError:
-        raise BakeError(f"{what} {text!r} is not a number") from None
-    if isinstance(value, float) and not math.isfinite(value):
-        raise BakeError(f"{what} {text!r} is not finite")
-    return value
+def follow_world(scene, spec, cache_dir: str | None = None, width: int = LIVE_WORLD_WIDTH) -> bool:
+    """Show spec's sky in the Zenith World as an in-memory image "Zenith Sky Live" of `width`
+    x width / 2 (the baked EXR stays on disk; Update Sky or a bake put a full-size one back).
+    Only when the scene's World is Zenith's. Returns whether it changed the World."""
+    world = scene.world
+    if world is None or world.name != WORLD_NAME or world.node_tree is None:
+        return False
+    texture = next((n for n in world.node_tree.nodes
+                    if n.bl_idname == "ShaderNodeTexEnvironment" and n.label == NODE_LABEL), None)
+    if texture is None:
+        return False
+    pixels = sky_world_image(spec, width, cache_dir)
+    height = pixels.shape[0]
+    image = bpy.data.images.get(LIVE_WORLD_IMAGE)
+    if image is None or tuple(image.size) != (width, height):
+        if image is not None:
+            bpy.data.images.remove(image)
+        image = bpy.data.images.new(LIVE_WORLD_IMAGE, width, height, float_buffer=True, alpha=False)
+        try:
+            image.colorspace_settings.name = "Linear Rec.709"
+        except TypeError:  # Blender before 4.0
+            image.colorspace_settings.name = "Linear"
+    rgba = np.ones((height, width, 4), np.float32)
+    rgba[..., :3] = pixels  # rows from the bottom, as Blender stores them
+    image.pixels.foreach_set(rgba.ravel())
+    image.update()
+    texture.image = image
+    return True
 
 
-def parse_sun(text) -> tuple[float, float]:
-    """'ELEVATION,AZIMUTH' in degrees -> (elevation in [-90, 90], azimuth in [0, 360))."""
-    parts = str(text).split(",")
-    if len(parts) != 2:
-        raise BakeError(f"--sun {text!r}: expected ELEVATION,AZIMUTH in degrees, e.g. 30,135")
-    elevation = parse_number(parts[0], "--sun elevation")
-    azimuth = parse_number(parts[1], "--sun azimuth")
-    if not -90.0 <= elevation <= 90.0:
-        raise BakeError(f"--sun elevation {elevation:g} is outside -90..90 degrees")
-    return elevation, azimuth % 360.0
-
-
-def run_sky(args) -> int:
-    """The `sky` command: write the EXR, print one line to stderr, return 0 (BakeError on bad input)."""
-    sky = args.sky
-    if sky is None:
-        sky = "cie" if args.cie_type is not None else "atmosphere"
-    if sky not in SKY_KINDS:
-        raise BakeError(f"--sky {sky!r}: choose from {', '.join(SKY_KINDS)}")
-    width = parse_number(args.resolution, "--resolution", int)
-    if not (8 <= width <= 32768) or width % 2:
-        raise BakeError(f"--resolution {width} must be an even width from 8 to 32768 pixels")
-    elevation, azimuth = parse_sun(args.sun)
-    cie_type = None
-    if sky == "cie":
-        if args.altitude is not None or args.atmosphere is not None:
-            raise BakeError("--altitude and --atmosphere apply to --sky atmosphere, not cie")
-        cie_type = 12 if args.cie_type is None else parse_number(args.cie_type, "--cie-type", int)
-        if cie_type not in cie.CIE_SKY_TYPES:
-            raise BakeError(f"--cie-type {cie_type} is not one of 1..15")
-    elif args.cie_type is not None:
-        raise BakeError("--cie-type needs --sky cie")
-    altitude = 0.0 if args.altitude is None else parse_number(args.altitude, "--altitude")
-    if altitude < 0:
-        raise BakeError(f"--altitude {altitude:g} is below the ground")
-    name = args.atmosphere or "earth"
-    if sky == "atmosphere":
-        _atmosphere_parameters(name)
-    tables = getattr(args, "tables", "preview") or "preview"
-    if tables not in atmosphere_model.TABLE_PRESETS:
-        raise BakeError(f"--tables {tables!r}: choose from {', '.join(atmosphere_model.TABLE_PRESETS)}")
-    cache_dir = getattr(args, "cache_dir", None) or os.path.join(tempfile.gettempdir(), "zenith", "atmosphere")
-    pixels = sky_image(sky, width, elevation, azimuth, cie_type=cie_type, atmosphere=name,
-                       altitude=altitude, table_sizes=tables, cache_dir=cache_dir)
-    path = write_sky_exr(args.out, pixels)
-    what = f"CIE type {cie_type}" if sky == "cie" else f"{name} atmosphere at {altitude:g} m"
-    print(f"zenith: wrote {what}, sun elevation {elevation:g} azimuth {azimuth:g} deg, "
-          f"{width}x{width // 2} to {path}", file=sys.stderr)
-    return 0
+def clear_live_world() -> None:
+    """Remove the live image `follow_world` made (the World falls back to nothing until the next
+    Update Sky or bake)."""
+    live = bpy.data.images.get(LIVE_WORLD_IMAGE)
+    if live is not None:
+        bpy.data.images.remove(live)
