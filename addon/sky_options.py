@@ -117,8 +117,9 @@ def run_sky(args) -> int:
     if tables not in atmosphere_model.TABLE_PRESETS:
         raise BakeError(f"--tables {tables!r}: choose from {', '.join(atmosphere_model.TABLE_PRESETS)}")
     cache_dir = getattr(args, "cache_dir", None) or os.path.join(tempfile.gettempdir(), "zenith", "atmosphere")
-    pixels = sky_world.sky_image(sky, width, elevation, azimuth, cie_type=cie_type, atmosphere=name,
-                                 altitude=altitude, table_sizes=tables, cache_dir=cache_dir)
+    model = sky_world.SkyModel(sky, cie_type=cie_type, atmosphere=name, altitude=altitude, table_sizes=tables,
+                               cache_dir=cache_dir)
+    pixels = sky_world.sky_image(model, width, elevation, azimuth)
     path = sky_world.write_sky_exr(args.out, pixels)
     what = f"CIE type {cie_type}" if sky == "cie" else f"{name} atmosphere at {altitude:g} m"
     print(f"zenith: wrote {what}, sun elevation {elevation:g} azimuth {azimuth:g} deg, "

@@ -261,23 +261,20 @@ def group_coefficients(group=None, scene=None):
     return out
 
 
-def wire_prt(material, images, uv_name: str, bands: int = 3, coloured: bool = False, lightmap_image=None,
-             show_baked: bool = True):
+def wire_prt(material, images, uv_name: str, bands: int = 3, coloured: bool = False):
     """Add the sky PRT light to a material: Emission colour = (what writeback.wire_material
     feeds it, albedo x lightmap) + "Zenith Sky PRT"(UV, albedo).
 
     images: the transfer images (`load_transfer_images`). The material must already carry
-    writeback's Zenith nodes; pass lightmap_image to have them made here first. Re-running
-    updates the same nodes. Returns the group node.
+    writeback's Zenith nodes (writeback.wire_material). Re-running updates the same nodes.
+    Returns the group node.
     """
     tree = material.node_tree
     if tree is None:
         raise BakeError(f"material {material.name} has no node tree")
     nodes, links = tree.nodes, tree.links
     if nodes.get(writeback.NODE_PREFIX + "Emission") is None:
-        if lightmap_image is None:
-            raise BakeError(f"material {material.name}: wire the lightmap (writeback.wire_material) before the sky")
-        writeback.wire_material(material, lightmap_image, uv_name, show_baked)
+        raise BakeError(f"material {material.name}: wire the lightmap (writeback.wire_material) before the sky")
     emission = nodes[writeback.NODE_PREFIX + "Emission"]
     multiply = nodes.get(writeback.NODE_PREFIX + "Albedo x Light")
     uv = nodes.get(writeback.NODE_PREFIX + "UV")

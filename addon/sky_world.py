@@ -23,6 +23,7 @@ ground's own reflection is not in it).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import bpy
@@ -108,16 +109,25 @@ def atmosphere_parameters(name):
     return atmosphere_model.PRESETS[name]
 
 
-def sky_image(kind: str, resolution: int, sun_elevation_deg: float, sun_azimuth_deg: float, cie_type=None,
-              atmosphere="earth", altitude: float = 0.0, table_sizes="draft", cache_dir=None) -> np.ndarray:
-    """The sky for one sun as an equirectangular image: (resolution / 2, resolution, 3) float32.
+@dataclasses.dataclass(frozen=True)
+class SkyModel:
+    """Which sky `sky_image` draws. kind 'cie': CIE S 011 relative luminance L / Lz (cie_type
+    1..15, default 12, clear sky), grey, zenith 1, 0 below the horizon. kind 'atmosphere':
+    atmosphere.sky_radiance seen from `altitude` metres above the ground; atmosphere is a preset
+    name or AtmosphereParameters, its tables (table_sizes) precomputed once per parameters and
+    cached in cache_dir when given."""
 
-    kind 'cie': CIE S 011 relative luminance L / Lz (cie_type 1..15, default 12, clear sky),
-    grey, zenith 1, 0 below the horizon. kind 'atmosphere': atmosphere.sky_radiance seen from
-    `altitude` metres above the ground (tables precomputed once per parameters, cached in
-    cache_dir when given); atmosphere is a preset name or AtmosphereParameters. The sun's
-    direction is solar.sun_direction(elevation, azimuth).
-    """
+    kind: str
+    cie_type: int | None = None
+    atmosphere: object = "earth"
+    altitude: float = 0.0
+    table_sizes: object = "draft"
+    cache_dir: str | None = None
+
+
+def sky_image(model: SkyModel, resolution: int, sun_elevation_deg: float, sun_azimuth_deg: float) -> np.ndarray:
+    """The sky of `model` for one sun as an equirectangular image: (resolution / 2, resolution, 3)
+    float32. The sun's direction is solar.sun_direction(elevation, azimuth)."""
     width = int(resolution)
     if width < 4 or width % 2:
         raise BakeError(f"sky resolution {resolution} must be an even width of at least 4 pixels")
@@ -125,25 +135,26 @@ def sky_image(kind: str, resolution: int, sun_elevation_deg: float, sun_azimuth_
     sun = sun_direction(float(sun_elevation_deg), float(sun_azimuth_deg))
     dirs = equirect_directions(width, height).reshape(-1, 3)
     out = np.empty((height * width, 3), np.float32)
-    if kind == "cie":
-        number = 12 if cie_type is None else int(cie_type)
+    if model.kind == "cie":
+        number = 12 if model.cie_type is None else int(model.cie_type)
         if number not in cie.CIE_SKY_TYPES:
-            raise BakeError(f"CIE sky type {cie_type} is not one of 1..15")
+            raise BakeError(f"CIE sky type {model.cie_type} is not one of 1..15")
         if sun_elevation_deg < 0:
             raise BakeError("CIE skies need the sun above the horizon (elevation >= 0)")
         for start in range(0, len(dirs), DIRECTIONS_PER_CHUNK):
             sl = slice(start, start + DIRECTIONS_PER_CHUNK)
             out[sl] = cie.relative_luminance(dirs[sl], sun, number)[:, None]
-    elif kind == "atmosphere":
-        if isinstance(table_sizes, str) and table_sizes not in atmosphere_model.TABLE_PRESETS:
-            raise BakeError(f"unknown table sizes {table_sizes!r}; choose from "
+    elif model.kind == "atmosphere":
+        if isinstance(model.table_sizes, str) and model.table_sizes not in atmosphere_model.TABLE_PRESETS:
+            raise BakeError(f"unknown table sizes {model.table_sizes!r}; choose from "
                             f"{', '.join(atmosphere_model.TABLE_PRESETS)}")
-        tables = atmosphere_model.precompute(atmosphere_parameters(atmosphere), table_sizes, cache_dir)
+        tables = atmosphere_model.precompute(atmosphere_parameters(model.atmosphere), model.table_sizes,
+                                            model.cache_dir)
         for start in range(0, len(dirs), DIRECTIONS_PER_CHUNK):
             sl = slice(start, start + DIRECTIONS_PER_CHUNK)
-            out[sl] = atmosphere_model.sky_radiance(tables, float(altitude), dirs[sl], sun)
+            out[sl] = atmosphere_model.sky_radiance(tables, float(model.altitude), dirs[sl], sun)
     else:
-        raise BakeError(f"unknown sky {kind!r}; choose from {', '.join(SKY_KINDS)}")
+        raise BakeError(f"unknown sky {model.kind!r}; choose from {', '.join(SKY_KINDS)}")
     return out.reshape(height, width, 3)
 
 
@@ -225,18 +236,17 @@ def set_world_background(scene, exr_path: str, strength: float = 1.0):
 
 
 def sky_world_image(spec: skylight.SkySpec, resolution: int = 1024, cache_dir: str | None = None) -> np.ndarray:
-    """spec's sky as an equirectangular image (`sky_image`) (resolution / 2, resolution, 3) float32,
+    """spec's sky as an equirectangular image (`sky_image`), (resolution / 2, resolution, 3) float32,
     in radiance (the units of kernels.skylight.sky_sh): the CIE image L / Lz times Lz per channel,
     the atmosphere image times strength."""
     if spec.kind == "cie":
-        pixels = sky_image("cie", resolution, max(spec.sun_elevation_deg, 0.0), spec.sun_azimuth_deg,
-                               cie_type=spec.cie_type)
+        pixels = sky_image(SkyModel("cie", cie_type=spec.cie_type), resolution, max(spec.sun_elevation_deg, 0.0),
+                           spec.sun_azimuth_deg)
         return pixels * skylight.zenith_radiance(spec, cache_dir).astype(np.float32)
     if spec.kind == "atmosphere":
-        pixels = sky_image("atmosphere", resolution, spec.sun_elevation_deg, spec.sun_azimuth_deg,
-                               atmosphere=spec.atmosphere_parameters(), altitude=spec.altitude,
-                               table_sizes=spec.table_sizes,
-                               cache_dir=cache_dir)
+        model = SkyModel("atmosphere", atmosphere=spec.atmosphere_parameters(), altitude=spec.altitude,
+                         table_sizes=spec.table_sizes, cache_dir=cache_dir)
+        pixels = sky_image(model, resolution, spec.sun_elevation_deg, spec.sun_azimuth_deg)
         return pixels * np.float32(spec.strength)
     height = int(resolution) // 2
     return np.full((height, int(resolution), 3), spec.strength, np.float32)

@@ -41,7 +41,8 @@ def test_pixel_directions_invert_blenders_equirectangular_mapping(zenith):
 def test_sky_exr_round_trips_at_float_precision(zenith, tmp_path):
     from bl_ext.user_default.zenith.addon import exr, sky_world
 
-    pixels = sky_world.sky_image("atmosphere", 64, 20.0, 135.0, table_sizes="draft", cache_dir=str(tmp_path / "cache"))
+    model = sky_world.SkyModel("atmosphere", table_sizes="draft", cache_dir=str(tmp_path / "cache"))
+    pixels = sky_world.sky_image(model, 64, 20.0, 135.0)
     assert pixels.shape == (32, 64, 3) and pixels.dtype == np.float32
     assert np.isfinite(pixels).all() and pixels.min() >= 0 and pixels.max() > 0
     path = sky_world.write_sky_exr(str(tmp_path / "out" / "sky.exr"), pixels)
@@ -55,7 +56,7 @@ def test_sky_exr_round_trips_at_float_precision(zenith, tmp_path):
 def test_uniform_cie_sky_is_one_above_the_horizon_and_zero_below(zenith):
     from bl_ext.user_default.zenith.addon import sky_world
 
-    pixels = sky_world.sky_image("cie", 128, 40.0, 200.0, cie_type=5)
+    pixels = sky_world.sky_image(sky_world.SkyModel("cie", cie_type=5), 128, 40.0, 200.0)
     np.testing.assert_array_equal(pixels[32:], 1.0)  # rows from the bottom: the top half is the sky
     np.testing.assert_array_equal(pixels[:32], 0.0)
 
@@ -65,7 +66,7 @@ def test_clear_sky_is_brightest_at_the_sun_where_blender_maps_it(zenith):
 
     width, height = 512, 256
     elevation, azimuth = 30.0, 120.0  # east-south-east
-    pixels = sky_world.sky_image("cie", width, elevation, azimuth, cie_type=12)[..., 0]
+    pixels = sky_world.sky_image(sky_world.SkyModel("cie", cie_type=12), width, elevation, azimuth)[..., 0]
     row, col = np.unravel_index(np.argmax(pixels), pixels.shape)
     u, v = blender_uv(sun(elevation, azimuth))
     assert abs(col - (u * width - 0.5)) <= 2 and abs(row - (v * height - 0.5)) <= 2
@@ -76,7 +77,8 @@ def test_clear_sky_is_brightest_at_the_sun_where_blender_maps_it(zenith):
 def test_world_setup_is_idempotent_and_shows_the_image(zenith, empty_scene, tmp_path):
     from bl_ext.user_default.zenith.addon import sky_world
 
-    path = sky_world.write_sky_exr(str(tmp_path / "sky.exr"), sky_world.sky_image("cie", 32, 40.0, 0.0, cie_type=5))
+    pixels = sky_world.sky_image(sky_world.SkyModel("cie", cie_type=5), 32, 40.0, 0.0)
+    path = sky_world.write_sky_exr(str(tmp_path / "sky.exr"), pixels)
     world = sky_world.set_world_background(empty_scene, path, strength=2.0)
     state = (len(bpy.data.worlds), len(bpy.data.images), len(world.node_tree.nodes), len(world.node_tree.links))
     again = sky_world.set_world_background(empty_scene, path, strength=3.0)
@@ -140,7 +142,7 @@ def test_world_sky_diffuse_bake_matches_prt_sky_light(zenith, empty_scene, tmp_p
     from bl_ext.user_default.zenith.kernels import prt
     from bl_ext.user_default.zenith.kernels.raytrace import Tracer
 
-    pixels = sky_world.sky_image("cie", 512, 35.0, 120.0, cie_type=cie_type)
+    pixels = sky_world.sky_image(sky_world.SkyModel("cie", cie_type=cie_type), 512, 35.0, 120.0)
     sky_world.set_world_background(empty_scene, sky_world.write_sky_exr(str(tmp_path / "sky.exr"), pixels))
     ob = plane_facing((math.radians(tilt), 0, math.radians(-30)))
     # The world is light Cycles' bake counts as Direct; a lone plane has no Indirect.

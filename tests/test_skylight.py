@@ -407,7 +407,8 @@ def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenit
     exr.write_exr(first_tile, np.zeros((size, size, 3), np.float32), half=False)
     lightmap = writeback.load_lightmap_image(first_tile)
     material = floor.material_slots[0].material
-    sky_prt.wire_prt(material, images, "UVMap", bands=3, coloured=coloured, lightmap_image=lightmap)
+    writeback.wire_material(material, lightmap, "UVMap", show_baked=True)
+    sky_prt.wire_prt(material, images, "UVMap", bands=3, coloured=coloured)
     sky_prt.wire_prt(material, images, "UVMap", bands=3, coloured=coloured)  # idempotent
     assert sum(n.bl_idname == "ShaderNodeGroup" for n in material.node_tree.nodes) == 1
 
