@@ -9,17 +9,15 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
 from ..kernels import atmosphere as atmosphere_model
 from ..kernels import skylight
 
-# Measured by bench/tradeoff.py (3 bounces, relative RMSE of the best 98% of texels against a
-# converged Cycles bake, the demo level with diffuse materials; README "Indirect light"): shown
-# in the preset menu's tooltips.
+# The preset menu: one line per preset, what it trades in rays and photons (tests/test_quality.py
+# checks them against the presets). Measured times and errors: docs/benchmarks.md (bench/tradeoff.py).
 PRESETS = (
-    ("draft", "Draft", "32 shadow and 64 emissive rays, a sun shadow map where it costs less than rays, "
-     "128 gather rays, 100k photons where the bounces need them. Measured: demo level 1.9-3.2 s at 2.5% error, "
-     "Cornell box 0.32-0.61 s at 1.6%"),
-    ("preview", "Preview", "64 shadow and 128 emissive rays, 160 gather rays, 300k photons where the bounces "
-     "need them. Measured: demo level 3.1-4.7 s at 1.9% error, Cornell box 0.46-0.81 s at 1.3%"),
-    ("production", "Production", "96 shadow and 192 emissive rays, 256 gather rays, 500k photons where the "
-     "bounces need them. Measured: demo level 4.4-7.4 s at 1.5% error, Cornell box 0.73-1.38 s at 1.1%"),
+    ("draft", "Draft", "Fastest, noisiest: 32 shadow and 64 emissive rays, a sun shadow map where it costs less "
+     "than rays, 128 gather rays, 100k photons where the bounces need them"),
+    ("preview", "Preview", "Between the two: 64 shadow and 128 emissive rays, 160 gather rays, 300k photons where "
+     "the bounces need them"),
+    ("production", "Production", "Slowest, least noise: 96 shadow and 192 emissive rays, 256 gather rays, 500k "
+     "photons where the bounces need them"),
 )
 
 
@@ -237,8 +235,7 @@ class ZenithSceneSettings(Properties):
                                  max=10.0)
     texels_per_cluster: IntProperty(name="Texels per Cluster", description="Texels per shading-point "
                                     "cluster seed of the final gather (fewer: more gathers, finer indirect "
-                                    "light); a crease or a thin wall's two faces add a second seed, so bench "
-                                    "scenes gather at 1.3-2x the seeds",
+                                    "light)",
                                     default=12, min=1, soft_max=10_000)
     gather_rays: IntProperty(name="Gather Rays", description="Cosine-distributed rays per gather", default=160,
                              min=1, soft_max=4096)

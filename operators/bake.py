@@ -21,7 +21,7 @@ def _fail(operator, error):
 
 
 class ZENITH_OT_bake(bpy.types.Operator):
-    """Bake direct light into lightmaps for every included mesh object"""
+    """Bake direct, indirect and sky light into lightmaps for every included mesh object"""
 
     bl_idname = "zenith.bake"
     bl_label = "Bake Lightmaps"

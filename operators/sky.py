@@ -10,8 +10,7 @@ from ..kernels.scene import BakeError
 
 
 class ZENITH_OT_update_sky(bpy.types.Operator):
-    """Show the Sky panel's sky without a re-bake: the World background, the driven sun light,
-    and the sky light of a relightable (PRT) bake"""
+    """Show the Sky panel's sky without a re-bake: the World, the driven sun and a relightable bake's sky light"""
 
     bl_idname = "zenith.update_sky"
     bl_label = "Update Sky"
