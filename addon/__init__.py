@@ -1,9 +1,9 @@
 """Registration of every Zenith part, in dependency order."""
 
 from .. import operators, panels
-from . import bake, cli, preferences, properties, sky_relight, sky_settings, writeback
+from . import bake, cli, properties, sky_relight, sky_settings, writeback
 
-_modules = (properties, preferences, operators, panels, cli)
+_modules = (properties, operators, panels, cli)
 
 # What each setting's change does (properties.ON_CHANGE): owner is the property group.
 _ON_CHANGE = {

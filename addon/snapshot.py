@@ -9,6 +9,10 @@ import numpy as np
 
 from ..kernels.scene import BakeError, LightSnapshot, MeshSnapshot
 
+# A transform whose 3x3 determinant is at most this has no usable inverse (a scale of 0): its
+# normals are transformed by the matrix itself.
+SINGULAR_DETERMINANT = 1e-300
+
 
 def bake_objects(scene, view_layer=None):
     """(targets, shadow_only, warnings): mesh objects that get lightmaps and those that only block.
@@ -57,7 +61,7 @@ def mesh_arrays(mesh, matrix):
     loops = _get(tris, "loops", t, 3, np.int32)
     material = _get(tris, "material_index", t, 1, np.int32)
     normals = _get(mesh.corner_normals, "vector", len(mesh.loops), 3, np.float32).astype(np.float64)
-    normal_matrix = np.linalg.inv(m[:3, :3]).T if abs(np.linalg.det(m[:3, :3])) > 1e-300 else m[:3, :3]
+    normal_matrix = np.linalg.inv(m[:3, :3]).T if abs(np.linalg.det(m[:3, :3])) > SINGULAR_DETERMINANT else m[:3, :3]
     normals = normals @ normal_matrix.T
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
     return world, co, verts, loops, material, normals[loops].astype(np.float32)

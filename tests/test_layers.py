@@ -18,7 +18,6 @@ LAYERS = {
     "kernels": 0,  # every kernels/ module: physics and geometry, no bpy
     "addon.exr": 1,  # EXR files on disk
     "addon.properties": 1,  # declarations only
-    "addon.preferences": 1,
     "addon.snapshot": 2,  # Blender data in
     "addon.surface": 2,
     "addon.writeback": 2,  # lightmaps out
