@@ -105,12 +105,12 @@ class BakeJob:
             overrides.setdefault("focus", tuple(m.translation))
             overrides.setdefault("view_dir", tuple(-m.col[2].xyz))
         self.preset_name = preset or props.preset
+        bounces = props.bounces if bounces is None else bounces  # the Render panel's, unless given
+        if bounces < 0:
+            raise BakeError(f"--bounces {bounces}: use 0 (direct light only) or more")
         self.settings = BakeSettings.preset(
             self.preset_name, texel_density=props.texel_density, page_size=props.page_size,
             padding=props.padding, bounces=bounces, **overrides)
-        bounces = props.bounces if bounces is None else bounces
-        if bounces < 0:
-            raise BakeError(f"--bounces {bounces}: use 0 (direct light only) or more")
         self.folder = output_folder(self.scene, output)
         self.uv_name = props.uv_name or "Lightmap"
         self.stem = lightmap_stem(self.scene)

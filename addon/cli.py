@@ -32,7 +32,8 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
         b.add_argument("--save-as", metavar="OUT.blend", help="save the baked scene to this file")
     b.add_argument("--preset", choices=("draft", "preview", "production"))
     b.add_argument("--output", metavar="DIR", help="folder for the lightmap EXR files")
-    b.add_argument("--bounces", type=int, default=None, help="0: direct light only")
+    b.add_argument("--bounces", type=int, default=None,
+                   help="diffuse bounces of indirect light (default: the scene's Bounces); 0: direct light only")
     b.add_argument("--bounce-source", choices=("auto", "photons"),
                    help="bounces 2..N: auto (earlier gather passes over the lightmap where every reflecting "
                         "surface is baked, photons otherwise) or photons")
