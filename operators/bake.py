@@ -20,6 +20,13 @@ def _fail(operator, error):
     return {"CANCELLED"}
 
 
+def _report_bake(operator, job):
+    """Each of the job's warnings, then its summary (the status bar and the Info editor)."""
+    for warning in job.warnings:
+        operator.report({"WARNING"}, warning)
+    operator.report({"INFO"}, "Zenith: " + job.summary())
+
+
 class ZENITH_OT_bake(bpy.types.Operator):
     """Bake direct, indirect and sky light into lightmaps for every included mesh object"""
 
@@ -39,9 +46,7 @@ class ZENITH_OT_bake(bpy.types.Operator):
             job.run_blocking()
         except (BakeError, Cancelled) as error:
             return _fail(self, error)
-        for warning in job.warnings:
-            self.report({"WARNING"}, warning)
-        self.report({"INFO"}, "Zenith: " + job.summary())
+        _report_bake(self, job)
         return {"FINISHED"}
 
     def invoke(self, context, event):
@@ -90,7 +95,7 @@ class ZENITH_OT_bake(bpy.types.Operator):
                         str(self.error) or "Zenith bake cancelled")
             return self._end(context, {"CANCELLED"})
         if self.stage >= len(self._stages):
-            self.report({"INFO"}, "Zenith: " + self.job.summary())
+            _report_bake(self, self.job)
             return self._end(context, {"FINISHED"})
         name = self._stages[self.stage]
         if name in self._on_worker:

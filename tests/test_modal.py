@@ -8,7 +8,7 @@ import types
 import bpy
 import numpy as np
 
-from scenes import add_light, small_room
+from scenes import add_light, box, diffuse_material, small_room
 from test_workflow import counts
 
 
@@ -79,3 +79,38 @@ def test_esc_during_the_trace_cancels_and_leaves_the_scene_as_it_was(zenith, emp
     assert any("WARNING" in kinds for kinds, _ in recorder.reports), recorder.reports
     assert counts() == before
     assert not (tmp_path / "Scene_lightmap.1001.exr").exists()
+
+
+def test_the_modal_bake_reports_each_of_the_jobs_warnings_as_the_blocking_bake_does(zenith, empty_scene, tmp_path):
+    """The UI's bake reports every warning of its job (status bar and Info editor), the same ones
+    the blocking bake reports, then its summary: here a glossy object that only casts shadows
+    (with bounces) and an object that shares its mesh with a baked one."""
+    from bl_ext.user_default.zenith.addon import bake
+    from bl_ext.user_default.zenith.operators.bake import ZENITH_OT_bake
+
+    small_room()
+    add_light("AREA_DISK")
+    varnish = diffuse_material("Varnish")
+    varnish.node_tree.nodes["Principled BSDF"].inputs["Metallic"].default_value = 1.0
+    shelf = box("Shelf", (1, 0.3, 0.05), (-1, 1.5, 1.5), material=varnish)
+    shelf.zenith.shadows_only = True
+    crate = box("Crate", (0.3, 0.3, 0.3), (1.5, 1.0, 0.15), material=diffuse_material("Crate"))
+    twin = bpy.data.objects.new("Crate Twin", crate.data)
+    twin.location = (2.2, 1.0, 0.15)
+    empty_scene.collection.objects.link(twin)
+    empty_scene.zenith.bounces = 1
+
+    blocking = _Recorder()
+    op = types.SimpleNamespace(preset="", output=str(tmp_path / "blocking"), report=blocking.report)
+    assert ZENITH_OT_bake.execute(op, bpy.context) == {"FINISHED"}
+    bake.clear(empty_scene)
+    status, recorder, job, _ = _modal_operator(zenith, bpy.context, str(tmp_path / "modal"))
+    assert status == {"FINISHED"}, recorder.reports
+    assert job.settings.bounces == 1  # the Render panel's Bounces
+
+    warnings = [text for kinds, text in recorder.reports if kinds == {"WARNING"}]
+    assert warnings == job.warnings == [text for kinds, text in blocking.reports if kinds == {"WARNING"}]
+    assert any("Varnish" in w and "specular layer" in w for w in warnings), warnings
+    assert any("Crate Twin" in w and "shares its mesh" in w for w in warnings), warnings
+    kinds, text = recorder.reports[-1]
+    assert kinds == {"INFO"} and text == "Zenith: " + job.summary()
