@@ -8,7 +8,8 @@ main:   write EXR pages, load the image, wire materials
 
 Until the last stage has succeeded nothing the user had is lost: UVs written
 in stage 3 are rolled back on failure or cancel, and earlier lightmap files
-are replaced only after every new page is on disk.
+are replaced only after every new page is on disk. `clear` undoes what bakes, the
+shadow preview and the relightable sky added.
 """
 
 from __future__ import annotations
@@ -56,8 +57,6 @@ def preset_quality(name: str) -> dict:
     values.update({k: indirect.PRESETS[name][k] for k in ("photons", "cut_threshold", "texels_per_cluster",
                                                            "gather_rays")})
     return values
-
-
 
 
 def start_custom_quality(props) -> None:

@@ -289,8 +289,7 @@ def follow_world(scene, spec, cache_dir: str | None = None, width: int = LIVE_WO
 
 
 def clear_live_world() -> None:
-    """Remove the live image `follow_world` made (the World falls back to nothing until the next
-    Update Sky or bake)."""
+    """Remove the small live image `follow_world` made."""
     live = bpy.data.images.get(LIVE_WORLD_IMAGE)
     if live is not None:
         bpy.data.images.remove(live)
