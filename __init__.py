@@ -2,13 +2,14 @@
 
 
 def register():
+    # Imported here, not above: `zenith.kernels` must import without bpy (bench, kernel tests).
     from . import addon
 
     addon.register()
 
 
 def unregister():
-    from . import addon
+    from . import addon  # see register
 
     addon.unregister()
 
@@ -16,7 +17,7 @@ def unregister():
 def __getattr__(name):
     # Blender's glTF exporter looks up glTF2ExportUserExtension on each enabled add-on's module.
     if name == "glTF2ExportUserExtension":
-        from .addon.gltf import GltfLightmaps
+        from .addon.gltf import GltfLightmaps  # on demand: the exporter asks only when it exports
 
         return GltfLightmaps
     raise AttributeError(name)

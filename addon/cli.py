@@ -12,11 +12,11 @@ import sys
 
 import bpy
 
+from ..kernels import hdr
 from ..kernels.lightmap import Cancelled
 from ..kernels.scene import BakeError
 from . import bake as bake_job
-from . import sky as sky_command
-from . import skylight
+from . import gltf, sky_options, sky_settings
 
 
 class _Parser(argparse.ArgumentParser):
@@ -33,7 +33,8 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
         b.add_argument("--save-as", metavar="OUT.blend", help="save the baked scene to this file")
     b.add_argument("--preset", choices=("draft", "preview", "production"))
     b.add_argument("--output", metavar="DIR", help="folder for the lightmap EXR files")
-    b.add_argument("--bounces", type=int, default=None, help="0: direct light only")
+    b.add_argument("--bounces", type=int, default=None,
+                   help="diffuse bounces of indirect light (default: the scene's Bounces); 0: direct light only")
     b.add_argument("--bounce-source", choices=("auto", "photons"),
                    help="bounces 2..N: auto (earlier gather passes over the lightmap where every reflecting "
                         "surface is baked, photons otherwise) or photons")
@@ -55,10 +56,29 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
     q.add_argument("--clusters", type=int, metavar="N", help="final-gather clusters (a count)")
     q.add_argument("--texels-per-cluster", type=int, metavar="N", help="texels per final-gather cluster")
     q.add_argument("--gather-rays", type=int, metavar="N", help="rays per final gather")
-    skylight.sky_cli_options(b)
+    sky_options.add_bake_sky_options(b)
     b.add_argument("--page-size", type=int, help="largest page side in texels (overrides the scene)")
-    sky_command.add_sky_parser(sub)
+    b.add_argument("--export", metavar="LEVEL.glb", help="after the bake, export the scene as glTF (see export)")
+    _lightmap_encoding(b)
+    e = sub.add_parser("export", help="export the open scene as glTF with its lightmaps (MOZ_lightmap)")
+    if with_file:
+        e.add_argument("blend", help=".blend file to export")
+    e.add_argument("--out", metavar="LEVEL.glb", required=True, help=".glb (one file) or .gltf (files beside it)")
+    _lightmap_encoding(e)
+    sky_options.add_sky_parser(sub)
     return p
+
+
+def _lightmap_encoding(p):
+    p.add_argument("--lightmap-encoding", choices=hdr.ENCODINGS, default=gltf.DEFAULT_ENCODING,
+                   help="lightmap pages in the glTF: hdr (Radiance RGBE, with an sRGB texture for other "
+                        "clients), rgbm (RGBM PNG) or srgb (8-bit sRGB PNG scaled by its maximum)")
+
+
+def run_export(path, encoding):
+    for warning in gltf.export_gltf(os.path.abspath(path), encoding):
+        print(f"zenith: warning: {warning}", file=sys.stderr)
+    print(f"zenith: exported {path}", file=sys.stderr)
 
 
 def _progress_printer(job):
@@ -92,7 +112,7 @@ def run_bake(args) -> dict:
                                                "gather_rays")},
     }
     preset = args.preset or props.preset
-    sky = skylight.spec_from_args(args, skylight.spec_from_scene(scene, preset), table_sizes=preset)
+    sky = sky_options.spec_from_args(args, sky_settings.spec_from_scene(scene, preset), table_sizes=preset)
     job = bake_job.BakeJob(bpy.context, args.preset, args.output, args.bounces, overrides, sky=sky)
     job._progress = _progress_printer(job)
     report = job.run_blocking()
@@ -109,11 +129,16 @@ def main(argv, prog="blender -c zenith", with_file=False) -> int:
     try:
         args = parser(prog, with_file).parse_args(argv)
         if args.command == "sky":
-            return sky_command.run_sky(args)
+            return sky_options.run_sky(args)
         if with_file:
             if not os.path.isfile(args.blend):
                 raise BakeError(f"{args.blend}: no such .blend file")
             bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend), load_ui=False)
+        if args.command == "export":
+            run_export(args.out, args.lightmap_encoding)
+            return 0
+        if args.export:
+            gltf.check_export_path(args.export)  # before the bake, not after it
         run_bake(args)
         if getattr(args, "save_as", None):
             bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.save_as), copy=False)
@@ -121,6 +146,8 @@ def main(argv, prog="blender -c zenith", with_file=False) -> int:
             if not bpy.data.filepath:
                 raise BakeError("--save: the scene has never been saved; use --save-as")
             bpy.ops.wm.save_mainfile()
+        if args.export:
+            run_export(args.export, args.lightmap_encoding)
     except (BakeError, Cancelled) as error:
         print(f"zenith: error: {error}", file=sys.stderr)
         return 1

@@ -15,6 +15,7 @@ their page offset: the page textures repeat along U, so u + k reads page k at u.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import os
@@ -24,7 +25,8 @@ import bpy
 import numpy as np
 
 from ..kernels import hdr
-from . import writeback
+from ..kernels.scene import BakeError
+from . import exr, writeback
 
 LINEAR, REPEAT, CLAMP_TO_EDGE = 9729, 10497, 33071  # glTF sampler enums (WebGL's)
 DEFAULT_ENCODING = "hdr"
@@ -72,13 +74,13 @@ def lightmap_pages() -> dict[int, np.ndarray]:
     for tile in image.tiles:
         path = pattern.replace("<UDIM>", str(tile.number))
         if os.path.exists(path):
-            pages[tile.number - 1001] = np.ascontiguousarray(writeback.read_exr(path)[::-1, :, :3])
+            pages[tile.number - 1001] = np.ascontiguousarray(exr.read_exr(path)[::-1, :, :3])
     return pages
 
 
 def png_bytes(pixels: np.ndarray) -> bytes:
     """PNG file bytes of (H, W, C) uint8 pixels, rows from the top."""
-    oiio = writeback._oiio()
+    oiio = exr._oiio()
     height, width, channels = pixels.shape
     with tempfile.TemporaryDirectory() as folder:
         path = os.path.join(folder, "page.png")
@@ -94,20 +96,20 @@ class GltfLightmaps:
     """The exporter's user extension: MOZ_lightmap on every baked object's materials."""
 
     def __init__(self):
-        # The exporter's own modules: present only while Blender's glTF add-on runs an export.
-        from io_scene_gltf2.io.com import gltf2_io
-        from io_scene_gltf2.io.com.gltf2_io_extensions import Extension
-        from io_scene_gltf2.io.exp.binary_data import BinaryData
-        from io_scene_gltf2.io.exp.image_data import ImageData
+        # The exporter's own modules, loaded by Blender's glTF add-on, which makes this object.
+        from io_scene_gltf2.io.com import gltf2_io, gltf2_io_extensions
+        # (as above)
+        from io_scene_gltf2.io.exp import binary_data, image_data
 
-        self.io, self.Extension, self.BinaryData, self.ImageData = gltf2_io, Extension, BinaryData, ImageData
+        self.io, self.Extension = gltf2_io, gltf2_io_extensions.Extension
+        self.BinaryData, self.ImageData = binary_data.BinaryData, image_data.ImageData
         self.encoding = DEFAULT_ENCODING
         self.pages, self.textures, self.materials = {}, {}, {}
 
     def pre_export_hook(self, export_settings):
         scene = bpy.context.scene
-        self.encoding = _encoding or getattr(getattr(scene, "zenith", None), "gltf_encoding", DEFAULT_ENCODING).lower()
-        self.uv_name = getattr(getattr(scene, "zenith", None), "uv_name", "Lightmap")
+        self.encoding = _encoding or scene.zenith.gltf_encoding
+        self.uv_name = scene.zenith.uv_name
         self.pages = lightmap_pages()
         unplug_lightmaps()
         if not bpy.app.background:  # should the export fail, the timer still plugs them back
@@ -167,19 +169,50 @@ class GltfLightmaps:
 _encoding = None  # set by export_gltf for the export it runs; else the scene's setting
 
 
-def export_gltf(filepath: str, encoding: str | None = None) -> None:
+@contextlib.contextmanager
+def _seen_by_the_exporter():
+    """The exporter looks for user extensions among the enabled add-ons; Zenith registered
+    another way (bin/zenith, the bench) is listed there for the export."""
+    addons = bpy.context.preferences.addons
+    name = __name__.rsplit(".addon.", 1)[0]
+    added = None
+    if name not in addons.keys():
+        added = addons.new()
+        added.module = name
+    try:
+        yield
+    finally:
+        if added is not None:
+            addons.remove(added)
+
+
+def check_export_path(filepath: str) -> None:
+    """One clear line (BakeError) for a path the exporter cannot write."""
+    folder = os.path.dirname(os.path.abspath(filepath))
+    if not filepath.lower().endswith((".glb", ".gltf")):
+        raise BakeError(f"{filepath}: a glTF file ends in .glb or .gltf")
+    if not os.path.isdir(folder):
+        raise BakeError(f"{filepath}: the folder {folder} does not exist")
+
+
+def export_gltf(filepath: str, encoding: str | None = None) -> list[str]:
     """Blender's glTF export of the scene to ``filepath`` (.glb binary, else .gltf with files
-    beside it) with the active camera, the lightmap in ``encoding``; the materials are as
-    they were afterwards, whatever happens."""
+    beside it) with the active camera and the lightmap in ``encoding``; returns warnings.  The
+    materials are as they were afterwards, whatever happens."""
     global _encoding
     if encoding is not None and encoding not in hdr.ENCODINGS:
-        raise ValueError(f"unknown lightmap encoding {encoding!r}; choose one of {', '.join(hdr.ENCODINGS)}")
+        raise BakeError(f"unknown lightmap encoding {encoding!r}; choose one of {', '.join(hdr.ENCODINGS)}")
+    check_export_path(filepath)
+    warnings = [] if lightmap_pages() else ["the scene has no Zenith lightmap: its materials export without one"]
     _encoding = encoding
     try:
-        result = bpy.ops.export_scene.gltf(filepath=filepath, export_cameras=True, export_lights=False,
-                                           export_format="GLB" if filepath.lower().endswith(".glb") else "GLTF_SEPARATE")
+        with _seen_by_the_exporter():
+            result = bpy.ops.export_scene.gltf(filepath=filepath, export_cameras=True, export_lights=False,
+                                               export_format="GLB" if filepath.lower().endswith(".glb")
+                                               else "GLTF_SEPARATE")
     finally:
         _encoding = None
         plug_lightmaps()
     if result != {"FINISHED"}:
-        raise RuntimeError(f"Blender's glTF exporter did not finish ({', '.join(result)})")
+        raise BakeError(f"Blender's glTF exporter did not finish ({', '.join(result)})")
+    return warnings

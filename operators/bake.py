@@ -9,7 +9,7 @@ import threading
 
 import bpy
 
-from ..addon import writeback
+from ..addon import bake, preview
 from ..addon.bake import BakeJob
 from ..kernels.lightmap import Cancelled
 from ..kernels.scene import BakeError
@@ -20,8 +20,15 @@ def _fail(operator, error):
     return {"CANCELLED"}
 
 
+def _report_bake(operator, job):
+    """Each of the job's warnings, then its summary (the status bar and the Info editor)."""
+    for warning in job.warnings:
+        operator.report({"WARNING"}, warning)
+    operator.report({"INFO"}, "Zenith: " + job.summary())
+
+
 class ZENITH_OT_bake(bpy.types.Operator):
-    """Bake direct light into lightmaps for every included mesh object"""
+    """Bake direct, indirect and sky light into lightmaps for every included mesh object"""
 
     bl_idname = "zenith.bake"
     bl_label = "Bake Lightmaps"
@@ -39,9 +46,7 @@ class ZENITH_OT_bake(bpy.types.Operator):
             job.run_blocking()
         except (BakeError, Cancelled) as error:
             return _fail(self, error)
-        for warning in job.warnings:
-            self.report({"WARNING"}, warning)
-        self.report({"INFO"}, "Zenith: " + job.summary())
+        _report_bake(self, job)
         return {"FINISHED"}
 
     def invoke(self, context, event):
@@ -90,7 +95,7 @@ class ZENITH_OT_bake(bpy.types.Operator):
                         str(self.error) or "Zenith bake cancelled")
             return self._end(context, {"CANCELLED"})
         if self.stage >= len(self._stages):
-            self.report({"INFO"}, "Zenith: " + self.job.summary())
+            _report_bake(self, self.job)
             return self._end(context, {"FINISHED"})
         name = self._stages[self.stage]
         if name in self._on_worker:
@@ -134,11 +139,8 @@ class ZENITH_OT_shadow_preview(bpy.types.Operator):
     output: bpy.props.StringProperty(default="", options={"SKIP_SAVE"})
 
     def execute(self, context):
-        from ..addon import preview
-        from ..addon.bake import output_folder
-
         try:
-            path = preview.shadow_preview(context, output_folder(context.scene, self.output or None))
+            path = preview.shadow_preview(context, bake.output_folder(context.scene, self.output or None))
         except BakeError as error:
             return _fail(self, error)
         self.report({"INFO"}, f"Zenith: EVSM preview from {path}")
@@ -153,7 +155,7 @@ class ZENITH_OT_clear(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        count = writeback.clear(context.scene)
+        count = bake.clear(context.scene)
         self.report({"INFO"}, f"Zenith: cleared {count} object(s)")
         return {"FINISHED"}
 

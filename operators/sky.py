@@ -4,27 +4,25 @@ import os
 
 import bpy
 
+from ..addon import sky_relight, sky_settings
+from ..addon.bake import cache_folder, output_folder, sky_image_path
 from ..kernels.scene import BakeError
 
 
 class ZENITH_OT_update_sky(bpy.types.Operator):
-    """Show the Sky panel's sky without a re-bake: the World background, the driven sun light,
-    and the sky light of a relightable (PRT) bake"""
+    """Show the Sky panel's sky without a re-bake: the World, the driven sun and a relightable bake's sky light"""
 
     bl_idname = "zenith.update_sky"
     bl_label = "Update Sky"
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from ..addon import skylight
-        from ..addon.bake import cache_folder, output_folder, sky_image_path
-
         scene = context.scene
         try:
             folder = output_folder(scene)
             os.makedirs(folder, exist_ok=True)
-            relit = skylight.apply_sky(scene, skylight.spec_from_scene(scene), sky_image_path(scene, folder),
-                                       cache_dir=cache_folder(folder))
+            relit = sky_relight.apply_sky(scene, sky_settings.spec_from_scene(scene), sky_image_path(scene, folder),
+                                          cache_dir=cache_folder(folder))
         except (BakeError, OSError) as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}

@@ -3,6 +3,8 @@ Object and Light panels."""
 
 import bpy
 
+from ..addon.properties import QUALITY_KNOBS
+
 
 def _props(layout, owner, names):
     for name in names:
@@ -25,7 +27,7 @@ class ZENITH_PT_render(_Properties, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         _props(layout, props, ("preset", "texel_density", "page_size", "padding", "bounces", "bounce_source",
-                               "sun_shadows", "uv_name", "output_dir", "show_baked"))
+                               "sun_shadows", "uv_name", "output_dir", "show_baked", "gltf_encoding"))
         row = layout.row(align=True)
         row.operator("zenith.bake", icon="RENDER_STILL")
         row.operator("zenith.unwrap", icon="UV")
@@ -45,8 +47,6 @@ class ZENITH_PT_quality(_Properties, bpy.types.Panel):
         self.layout.prop(context.scene.zenith, "custom_quality", text="")
 
     def draw(self, context):
-        from ..addon.properties import QUALITY_KNOBS
-
         props = context.scene.zenith
         layout = self.layout
         layout.use_property_split = True

@@ -44,6 +44,7 @@ def _baked_demo_level(tmp_path, diffuse=False):
 
     level.build(1, diffuse=diffuse)
     bpy.context.scene.zenith.texel_density = 6.0
+    bpy.context.scene.zenith.page_size = 128  # several pages, and materials shared across them
     BakeJob(bpy.context, "draft", str(tmp_path / "lightmaps"), bounces=1).run_blocking()
     camera = view.add_cameras([((8, -9, 6.5), (0, 0, 0.8))])[0]
     bpy.context.scene.camera = camera
@@ -91,12 +92,20 @@ def test_the_baked_demo_level_exports_through_blender_s_gltf_exporter(zenith, em
         assert lightmap["texCoord"] == uv_index
         assert data["textures"][lightmap["index"]]["sampler"] is not None
         assert "emissiveTexture" not in material  # Zenith's Emission mix stays home
+    pages = gltf.lightmap_pages()
+    assert len(pages) > 1
+    # A material on several pages is exported once per page, each with its page's texture.
     assert {m["name"] for m in data["materials"]} == set(mixes)
+    per_material = {}
+    for m in data["materials"]:
+        per_material.setdefault(m["name"], set()).add(m["extensions"]["MOZ_lightmap"]["index"])
+    assert len(set().union(*per_material.values())) == len(pages)
+    assert any(len(indices) > 1 for indices in per_material.values())
     after = {m.name: m.node_tree.nodes["Zenith Mix"].outputs[0].links[0].to_node.name
              for m in bpy.data.materials if m.node_tree and "Zenith Mix" in m.node_tree.nodes}
     assert after == mixes
     assert _validate(glb)["numErrors"] == 0
-    _encoding_losses(gltf.lightmap_pages())
+    _encoding_losses(pages)
 
 
 # Measured on the demo level's draft page (6 texels/m): relative RMSE of the decoded page against
@@ -181,3 +190,31 @@ def test_a_browser_shows_the_exported_lightmap_as_blender_does(zenith, empty_sce
           f".glb {os.path.getsize(site / 'level.glb') / 1e6:.2f} MB")
     assert masks[0].sum() > 0.15 * RESOLUTION[0] * RESOLUTION[1]
     assert error < 0.05
+
+
+def test_the_command_line_bakes_and_exports_in_one_run_and_fails_in_one_line(zenith, empty_scene, tmp_path):
+    """``bake ... --export level.glb`` writes the .glb after the bake; a path the exporter cannot
+    write fails before any baking, in one line; ``export`` of a scene never baked writes plain
+    glTF with a one-line warning."""
+    from scenes import add_light, small_room
+    from test_workflow import run_cli
+
+    small_room()
+    add_light("AREA_SQUARE")
+    blend = tmp_path / "level.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    missing = run_cli("bake", str(blend), "--preset", "draft", "--export", str(tmp_path / "no" / "level.glb"),
+                      cwd=tmp_path)
+    assert missing.returncode == 1
+    assert missing.stderr.strip().splitlines()[-1] == (
+        f"zenith: error: {tmp_path / 'no' / 'level.glb'}: the folder {tmp_path / 'no'} does not exist")
+    assert "zenith: direct" not in missing.stderr
+    plain = run_cli("export", str(blend), "--out", str(tmp_path / "plain.glb"), cwd=tmp_path)
+    assert plain.returncode == 0, plain.stderr
+    assert "zenith: warning: the scene has no Zenith lightmap" in plain.stderr
+    assert "MOZ_lightmap" not in glb_json(tmp_path / "plain.glb").get("extensionsUsed", [])
+    baked = run_cli("bake", str(blend), "--preset", "draft", "--output", str(tmp_path / "maps"),
+                    "--export", str(tmp_path / "level.glb"), "--lightmap-encoding", "rgbm", cwd=tmp_path)
+    assert baked.returncode == 0, baked.stderr
+    data = glb_json(tmp_path / "level.glb")
+    assert {m["extensions"]["MOZ_lightmap"]["extras"]["encoding"] for m in data["materials"]} == {"rgbm"}
