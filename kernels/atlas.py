@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .scene import BakeError
+from .texels import rasterize_centres
 
 
 # xatlas's task scheduler can hang in its destructor: it wakes its worker threads without
@@ -171,8 +172,6 @@ def existing_uv_is_valid(uv: np.ndarray, triangles_ok: np.ndarray, resolution: i
     uv: (T, 3, 2) corner UVs in [0, 1] page space.  Overlap is tested at texel
     centres at the given resolution.
     """
-    from .texels import rasterize_centres
-
     if uv is None or not np.all(np.isfinite(uv)):
         return False
     used = uv[triangles_ok]

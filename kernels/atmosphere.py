@@ -68,6 +68,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .numerics import TINY
+
 ALGORITHM_VERSION = 4  # bump when the tables change meaning, to invalidate caches
 WAVELENGTHS_NM = (680.0, 550.0, 440.0)
 
@@ -815,7 +817,7 @@ class _Precomputation:
         for reduced, phase in ((rayleigh, rayleigh_phase), (mie, lambda x: cornette_shanks_phase(x, g))):
             wp = w * phase(nu)  # (Smus, N)
             exact = np.array([_hemisphere_phase_integral(phase, m) for m in self.mu_s])
-            scale = exact / np.maximum(wp.sum(axis=1), 1e-300)
+            scale = exact / np.maximum(wp.sum(axis=1), TINY)
             out += np.einsum("rkic,ki->rkc", _interpolate(reduced, ax), wp * scale[:, None])
         return out
 

@@ -42,12 +42,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from .numerics import TINY
+from .texels import orthonormal_basis
+
 QUERIES_PER_CHUNK = 4096
 LOOKUPS_PER_CHUNK = 1 << 12  # (n, NEIGHBOURS) float32 blocks that stay in cache
 PAIRS_PER_BATCH = 1 << 21
 EDGE_FILL = 0.85  # photons filling less of their disc than this were cut by an edge
 DISC_PROBES = 24  # rays per estimate that measure how much of its disc is on a surface
-TINY = 1e-300
 COARSE = 16  # photons per node of the coarse cut, in units of k
 WIDE = 16  # an accepted node's value averages up to WIDE x k photons
 SUPPORT = 1.5  # a cut node's radial-basis support, in units of its photons' farthest reach
@@ -255,7 +257,7 @@ class KdTree:
         guess = 1.25 * self.guess_radius(queries, k)
         radius = np.minimum(guess, max_radius)
         corner = np.maximum(np.abs(queries - self.lo[0]), np.abs(queries - self.hi[0]))
-        reach = np.linalg.norm(corner, axis=1) * (1 + 1e-9) + 1e-300  # a ball this big holds every point
+        reach = np.linalg.norm(corner, axis=1) * (1 + 1e-9) + TINY  # a ball this big holds every point
         counts = np.diff(self.level_bounds(self.depth)).astype(np.float64)
         found_q, found_i, found_d = [], [], []
         pending = np.arange(n)
@@ -419,8 +421,6 @@ def disc_coverage(tracer, points: np.ndarray, normals: np.ndarray, radius: np.nd
     corner the photons fill only this part of the disc, so pi r^2 x coverage is the area they
     stand for (the plain pi r^2 darkens edges 2x and corners 4x).  Interior discs are exactly 1.
     """
-    from .texels import orthonormal_basis
-
     n = len(points)
     if n == 0:
         return np.ones(0)

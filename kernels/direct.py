@@ -17,8 +17,10 @@ import threading
 
 import numpy as np
 
+from .numerics import TINY
 from .raytrace import run_chunks
 from .scene import LightSnapshot
+from .texels import orthonormal_basis
 
 INV_PI = 1.0 / np.pi
 R2 = (0.7548776662466927, 0.5698402909980532)  # Roberts' R2 low-discrepancy sequence
@@ -104,13 +106,13 @@ def projected_solid_angle(points: np.ndarray, normals: np.ndarray, corners: np.n
 
 def _edge_sum(v: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Lambert's edge sum of polygons with corners v (m, P, S, 3) relative to the points, (m, P)."""
-    v = v / np.maximum(np.linalg.norm(v, axis=3, keepdims=True), 1e-300)
+    v = v / np.maximum(np.linalg.norm(v, axis=3, keepdims=True), TINY)
     v_next = np.roll(v, -1, axis=2)
     cross = np.cross(v, v_next)
     sin = np.linalg.norm(cross, axis=3)
     angle = np.arctan2(sin, np.einsum("mpsc,mpsc->mps", v, v_next, optimize=True))
     along = np.einsum("mpsc,mc->mps", cross, normals, optimize=True)
-    term = np.where(sin > 1e-12, angle / np.maximum(sin, 1e-300), 1.0) * along
+    term = np.where(sin > 1e-12, angle / np.maximum(sin, TINY), 1.0) * along
     return 0.5 * np.abs(term.sum(axis=2))
 
 
@@ -138,7 +140,7 @@ def unshadowed(light, points: np.ndarray, normals: np.ndarray, slack, samples: i
             sin_a = light.radius / np.sqrt(dist * dist + light.radius**2)
         else:
             sin_a = light.radius / np.maximum(dist, light.radius)
-        cos_t = np.einsum("mk,mk->m", to_light, normals, optimize=True) / np.maximum(dist, 1e-300)
+        cos_t = np.einsum("mk,mk->m", to_light, normals, optimize=True) / np.maximum(dist, TINY)
         radiance = np.asarray(light.power, np.float64) / (4 * np.pi**2 * light.radius**2)
         value = (np.pi * sin_a * sin_a * cos_t)[:, None] * radiance[None]
         value[(cos_t < sin_a) | (dist - light.radius <= reach)] = np.nan
@@ -161,7 +163,7 @@ def unshadowed(light, points: np.ndarray, normals: np.ndarray, slack, samples: i
     centre = corners.mean(axis=1)  # (P, 3)
     radius = np.linalg.norm(corners - centre[:, None], axis=2).max(axis=1)
     plane = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    plane /= np.maximum(np.linalg.norm(plane, axis=1, keepdims=True), 1e-300)
+    plane /= np.maximum(np.linalg.norm(plane, axis=1, keepdims=True), TINY)
     rel = points[:, None] - centre[None]
     dist = np.linalg.norm(rel, axis=2)
     gap = np.maximum(dist - radius[None], np.abs(np.einsum("mpc,pc->mp", rel, plane)))
@@ -182,15 +184,15 @@ def _shadowed_fraction(f: np.ndarray, seen: np.ndarray, spread: bool):
     otherwise); with ``spread`` also its relative standard error (delta method), (m,)."""
     total = f.sum(axis=0)
     lit = (f * seen[..., None]).sum(axis=0)
-    fraction = np.where(total > 0, lit / np.maximum(total, 1e-300), 1.0)
+    fraction = np.where(total > 0, lit / np.maximum(total, TINY), 1.0)
     if not spread:
         return fraction
     samples = len(f)
     scalar_f, ratio = f.sum(axis=2), fraction.mean(axis=1)
     residual = scalar_f * (seen - ratio[None])
     mean = scalar_f.mean(axis=0)
-    error = np.sqrt((residual**2).sum(axis=0) / max(samples * (samples - 1), 1)) / np.maximum(mean, 1e-300)
-    return fraction, np.where((mean > 0) & (ratio > 0), error / np.maximum(ratio, 1e-300), 0.0)
+    error = np.sqrt((residual**2).sum(axis=0) / max(samples * (samples - 1), 1)) / np.maximum(mean, TINY)
+    return fraction, np.where((mean > 0) & (ratio > 0), error / np.maximum(ratio, TINY), 0.0)
 
 
 def sample_cone(axis: np.ndarray, cos_max, u: np.ndarray, basis=None) -> np.ndarray:
@@ -199,8 +201,6 @@ def sample_cone(axis: np.ndarray, cos_max, u: np.ndarray, basis=None) -> np.ndar
     u: (..., 2) in [0, 1); cos_max broadcasts against u[..., 0]; basis: the
     axis' two tangents when already known.  Returns (..., 3).
     """
-    from .texels import orthonormal_basis
-
     cos_t = 1.0 - u[..., 0] * (1.0 - cos_max)
     sin_t = np.sqrt(np.clip(1.0 - cos_t * cos_t, 0.0, None))
     phi = (2 * np.pi) * u[..., 1]
@@ -307,13 +307,13 @@ class EmitterSet:
         e2 = self.vertices[:, 2] - self.vertices[:, 0]
         cross = np.cross(e1, e2)
         self.area = 0.5 * np.linalg.norm(cross, axis=1)
-        self.normal = cross / np.maximum(2 * self.area, 1e-300)[:, None]
+        self.normal = cross / np.maximum(2 * self.area, TINY)[:, None]
         weight = self.area * self.radiance.mean(axis=1)
         self.power = float(np.pi * weight.sum())
         self.cdf = np.cumsum(weight)
         if len(self.cdf) and self.cdf[-1] > 0:
             self.cdf /= self.cdf[-1]
-        self.probability = weight / max(weight.sum(), 1e-300)
+        self.probability = weight / max(weight.sum(), TINY)
 
     def __len__(self):
         return len(self.area)
@@ -331,7 +331,7 @@ class EmitterSet:
 
     def area_pdf(self, index: np.ndarray) -> np.ndarray:
         """Area-measure pdf of light sampling at emitter triangles ``index``, 1/m^2."""
-        return self.probability[index] / np.maximum(self.area[index], 1e-300)
+        return self.probability[index] / np.maximum(self.area[index], TINY)
 
     def sample(self, u: np.ndarray, pick: np.ndarray):
         """Points (..., 3), normals (..., 3), radiance (..., 3) and area pdf (...) for u (..., 2),
@@ -342,7 +342,7 @@ class EmitterSet:
         b1 = u[..., 1] * su
         v = self.vertices[index].astype(u.dtype)
         points = v[..., 0, :] * b0[..., None] + v[..., 1, :] * b1[..., None] + v[..., 2, :] * (1 - b0 - b1)[..., None]
-        pdf = self.probability[index] / np.maximum(self.area[index], 1e-300)
+        pdf = self.probability[index] / np.maximum(self.area[index], TINY)
         return points, self.normal[index], self.radiance[index], pdf, self.triangle_ids[index]
 
 
@@ -429,7 +429,7 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
                       if light is not emitters and id(light) not in sun_visibility and samples < ADAPTIVE_FROM]
             if len(picked) > pick_lights:
                 share = np.stack([_light_share(light, origin, nrm) for light in picked])
-                share /= np.maximum(share.sum(axis=0), 1e-300)
+                share /= np.maximum(share.sum(axis=0), TINY)
                 chance = {id(light): np.clip(pick_lights * share[j], PICK_FLOOR, 1.0)
                           for j, light in enumerate(picked)}
         for light, samples in jobs:
@@ -520,10 +520,10 @@ def _light_share(light: LightSnapshot, origin: np.ndarray, nrm: np.ndarray) -> n
         return power * np.maximum(nrm @ -np.asarray(light.direction, np.float64), 0.01)
     to_light = np.asarray(light.position, np.float64)[None] - origin
     d2 = np.einsum("mk,mk->m", to_light, to_light, optimize=True)
-    cos = np.einsum("mk,mk->m", nrm, to_light, optimize=True) / np.sqrt(np.maximum(d2, 1e-300))
+    cos = np.einsum("mk,mk->m", nrm, to_light, optimize=True) / np.sqrt(np.maximum(d2, TINY))
     if light.kind == "AREA":
         area = light.size_u * light.size_v
-        facing = -(to_light @ np.asarray(light.direction, np.float64)) / np.sqrt(np.maximum(d2, 1e-300))
+        facing = -(to_light @ np.asarray(light.direction, np.float64)) / np.sqrt(np.maximum(d2, TINY))
         facing = np.maximum(facing, 0.01)
         return power / np.pi * np.maximum(cos, 0.01) * facing / np.maximum(d2, area)
     return power / (4 * np.pi) * np.maximum(cos, 0.01) / np.maximum(d2, light.radius ** 2 + 1e-12)
@@ -574,7 +574,7 @@ def _relative_error(per_sample: np.ndarray) -> np.ndarray:
     """Relative standard error of the mean over S samples, (m,) from (S, m); 0 where the mean is 0."""
     mean = per_sample.mean(axis=0)
     error = per_sample.std(axis=0) / np.sqrt(len(per_sample))
-    return np.where(mean > 0, error / np.maximum(mean, 1e-300), 0.0)
+    return np.where(mean > 0, error / np.maximum(mean, TINY), 0.0)
 
 
 def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = False, analytic=None):
@@ -594,8 +594,6 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
     if light.kind == "SUN":
         to_sun = -np.asarray(light.direction, np.float32)
         if light.sun_angle > 0:
-            from .texels import orthonormal_basis
-
             t, b = orthonormal_basis(to_sun[None].astype(np.float64))
             d = sample_cone(to_sun, f32(np.cos(0.5 * light.sun_angle)), u,
                             basis=(t[0].astype(f32), b[0].astype(f32)))
@@ -613,8 +611,6 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
         axis = to_light / np.maximum(dist, f32(1e-30))[..., None]
         r = f32(light.radius)
         if r > 0:
-            from .texels import orthonormal_basis
-
             t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
             t, b = t.astype(f32).reshape(axis.shape), b.astype(f32).reshape(axis.shape)
         if r > 0 and light.soft_falloff and light.kind == "POINT":
@@ -630,7 +626,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
             cos_d = np.einsum("smk,smk->sm", d, np.broadcast_to(axis, d.shape), optimize=True)
             radiance = power / (4 * np.pi**2 * float(r) ** 2)
             solid = (np.pi * float(r) ** 2) * np.clip(cos_d, 0, None).astype(np.float64) / np.maximum(
-                t_hit.astype(np.float64) ** 2, 1e-300)
+                t_hit.astype(np.float64) ** 2, TINY)
         elif r > 0:
             dist_c = np.maximum(dist, r * f32(1.0001))
             sin_max = r / dist_c
@@ -644,7 +640,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
             d = np.broadcast_to(axis, u.shape[:-1] + (3,))
             t_hit = np.broadcast_to(dist, u.shape[:-1])
             radiance = power / (4 * np.pi)
-            solid = 1.0 / np.maximum(dist.astype(np.float64) ** 2, 1e-300)
+            solid = 1.0 / np.maximum(dist.astype(np.float64) ** 2, TINY)
         cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
         factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * solid
         if light.kind == "SPOT":
@@ -709,7 +705,7 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: b
     # Stop short of the emitter so it does not shadow itself.
     stop = dist - 2 * tracer.offset(x.reshape(-1, 3)).reshape(dist.shape)
     lit = _visible(tracer, origin, d, np.maximum(stop, 0), active)
-    unlit = np.where(active, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, 1e-300)
+    unlit = np.where(active, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, TINY)
     per_sample = np.where(lit, unlit, 0.0)[..., None] * radiance
     plain = (np.arange(len(nrm)) if analytic is None else np.flatnonzero(~np.isfinite(analytic[:, 0])))
     if emitters.traced and len(plain):
@@ -734,8 +730,6 @@ def _hemisphere_hits(tracer, origin, nrm, emitters: EmitterSet, u):
     """The cosine-weighted hemisphere strategy's MIS-weighted radiance, (S, m, 3) W/m^2 per
     sample: rays from origin ((m, 3) or (S, m, 3)) on a shifted copy of u (S, m, 2) that hit
     an emitter bring pi L times their power heuristic weight."""
-    from .texels import orthonormal_basis
-
     v = np.mod(u + np.asarray([0.5, 0.5], u.dtype), 1.0)  # a second, shifted sample set
     r = np.sqrt(v[..., 0])
     phi = (2 * np.pi) * v[..., 1]

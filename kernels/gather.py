@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cut import KdTree, covered_area
+from .numerics import TINY
 from .photons import cosine_fans
 from .raytrace import run_chunks
 from .texels import orthonormal_basis
@@ -113,7 +114,7 @@ def cluster_shading_points(points, normals, count: int, rng, alpha: float | None
     spread = np.sqrt(np.clip(2 - 2 * cos[worst], 0, None)) > normal_split
     seeds = np.concatenate([seeds, members[worst[spread]]])
     if alpha is None:
-        alpha = 1.0 / max(np.sqrt(max(surface_area(tree), 1e-300) / count), 1e-300)
+        alpha = 1.0 / max(np.sqrt(max(surface_area(tree), TINY) / count), TINY)
     spacing = 1.0 / alpha
     centre, centre_normal = p[seeds], nrm[seeds]
     label_of = np.empty(m, np.int64)
@@ -132,7 +133,7 @@ def cluster_shading_points(points, normals, count: int, rng, alpha: float | None
         mean_n = np.stack([np.bincount(label_of, nrm[:, j], minlength=k) for j in range(3)], axis=1)
         mean /= np.maximum(sizes, 1)[:, None]
         length = np.linalg.norm(mean_n, axis=1, keepdims=True)
-        mean_n = np.where(length > 1e-12, mean_n / np.maximum(length, 1e-300), centre_normal)
+        mean_n = np.where(length > 1e-12, mean_n / np.maximum(length, TINY), centre_normal)
         remap = np.cumsum(keep) - 1
         centre, centre_normal = mean[keep], mean_n[keep]
         label_of = remap[label_of]
@@ -239,12 +240,12 @@ def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> 
         ny = np.take(tracer.face_normals, prim, axis=0).astype(np.float64)
         ny *= np.where(np.einsum("ij,ij->i", ny, d, optimize=True) > 0, -1.0, 1.0)[:, None]
         parts[j] = (ray_index + sl.start * rays, y, ny, prim, len(up))
-        inv_distance[sl] = np.bincount(owner, 1.0 / np.maximum(t, 1e-300), minlength=m)
+        inv_distance[sl] = np.bincount(owner, 1.0 / np.maximum(t, TINY), minlength=m)
         hits[sl] = np.bincount(owner, minlength=m)
 
     run_chunks(work, len(starts), getattr(tracer, "threads", 1))
     with np.errstate(divide="ignore"):
-        distance = np.where(hits > 0, hits / np.maximum(inv_distance, 1e-300), np.inf)
+        distance = np.where(hits > 0, hits / np.maximum(inv_distance, TINY), np.inf)
     traced = int(sum(part[4] for part in parts))
     if parts:
         ray, y, ny, prim = (np.concatenate(a) for a in list(zip(*parts))[:4])
@@ -352,7 +353,7 @@ class Blend:
         a_max = self.accuracy
         reach = a_max * records.radius
         # Batches of records bounded by the texels they can reach.
-        estimate = np.cumsum(1.0 + np.pi * reach ** 2 / max(self.texel_area, 1e-300))
+        estimate = np.cumsum(1.0 + np.pi * reach ** 2 / max(self.texel_area, TINY))
         batch = np.floor(estimate / PAIRS_PER_CHUNK).astype(np.int64)
         for part in np.split(np.arange(len(records)), np.flatnonzero(np.diff(batch)) + 1):
             # A texel facing away from a record (n . n_i <= 0) has Ward's error >= 1 > a: the
@@ -365,7 +366,7 @@ class Blend:
                                    records.normal[r], records.radius[r])
             ok = eps < a_max
             r, texel, eps, dist = r[ok], texel[ok], eps[ok], dist[ok]
-            far = dist > 1e-9 * np.maximum(records.radius[r], 1e-300)
+            far = dist > 1e-9 * np.maximum(records.radius[r], TINY)
             if np.any(far):
                 start = self.points[texel[far]]
                 lift = (0.1 * dist[far] + self.tracer.offset(start).astype(np.float64))[:, None]
@@ -373,7 +374,7 @@ class Blend:
                 end = records.position[r[far]] + records.geometric[r[far]] * lift
                 seg = end - start
                 length = np.sqrt(np.einsum("ij,ij->i", seg, seg, optimize=True))
-                blocked = self.tracer.occluded(start, seg / np.maximum(length, 1e-300)[:, None], length)
+                blocked = self.tracer.occluded(start, seg / np.maximum(length, TINY)[:, None], length)
                 self.visibility_rays += len(start)
                 keep = np.ones(len(r), bool)
                 keep[np.flatnonzero(far)[blocked]] = False
@@ -418,7 +419,7 @@ class Blend:
         """(value (N, 3), covered (N,), disagree (N,)): disagree where the spread of the values
         reaching a texel exceeds ``tolerance`` x their mean plus three times their noise."""
         covered = self.weight > 0
-        value = self.sum / np.maximum(self.weight, 1e-300)[:, None]
+        value = self.sum / np.maximum(self.weight, TINY)[:, None]
         i = np.flatnonzero(covered)
         value[i] = self._plane(i, value[i])
         mean = value.mean(axis=1)
@@ -472,14 +473,14 @@ def fallback(tracer, records: Records, points, normals, geometric_normals, rays_
     b = records.position[r] + records.geometric[r] * lift
     seg = b - a
     length = np.linalg.norm(seg, axis=1)
-    blocked = tracer.occluded(a, seg / np.maximum(length, 1e-300)[:, None], length) & (dist > 0)
+    blocked = tracer.occluded(a, seg / np.maximum(length, TINY)[:, None], length) & (dist > 0)
     rays_used.append(len(a))
     visible_any = np.bincount(q[~blocked], minlength=n) > 0
     use = ~blocked | ~visible_any[q]
     w = np.where(use, 1.0 / np.maximum(eps, 1e-6), 0.0)
     wsum = np.bincount(q, w, minlength=n)
     value = np.stack([np.bincount(q, w * records.value[r, c], minlength=n) for c in range(3)], axis=1)
-    return value / np.maximum(wsum, 1e-300)[:, None]
+    return value / np.maximum(wsum, TINY)[:, None]
 
 
 def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rng, clusters: int = 1000,
@@ -510,7 +511,7 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
     if n == 0:
         return np.zeros((0, 3)), stats
     tree = KdTree(points, 8, normals=normals)
-    area = max(surface_area(tree), 1e-300)
+    area = max(surface_area(tree), TINY)
     blend = Blend(tracer, tree, points, normals, geo, accuracy, area / n)
     records = Records.empty()
     todo = np.arange(n)
@@ -529,7 +530,7 @@ def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rn
         want = int(np.ceil(clusters * share * 4 ** level))
         want = max(1, min(want, remaining, len(todo)))
         centres = todo[cluster_shading_points(points[todo], normals[todo], want, rng,
-                                              alpha=1.0 / max(spacing, 1e-300))]
+                                              alpha=1.0 / max(spacing, TINY))]
         remaining -= len(centres)
         hits = trace_gather(tracer, points[centres], normals[centres], geo[centres], rays, rng)
         fixed = hits.radiance(radiance_at)

@@ -106,7 +106,6 @@ PRESETS = {
 # same times, 0.0001-0.0002 more error at preview and production).
 HIT_LIGHTS = 3.0
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
-CUT_AT_TEXELS = True  # hits read the cut at the texels where texels are fewer than the first gather rays
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256,
                 bounce_source="auto")
 PHASES = ("photon tracing", "kd-tree", "illumination cut", "direct at gather hits", "irradiance cache",
@@ -263,7 +262,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     # A cut lookup per texel, read bilinearly by the hits, costs less than one per hit where
     # the texels are fewer than the first level's gather rays (the cut's light is smooth; the
     # contrast test sends hits where it is not back to the cut).
-    cut_from_map = (lightmap_lookup is not None and cut is not None and CUT_AT_TEXELS
+    cut_from_map = (lightmap_lookup is not None and cut is not None
                     and n < clusters * int(s["gather_rays"]))
     lightmap = None
     if direct_from_map or cut_from_map:

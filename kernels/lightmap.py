@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import atlas, direct, post, texels
+from . import atlas, direct, indirect, post, shadowmap, skylight, texels
+from .numerics import TINY
 from .raytrace import Tracer, run_chunks
 from .scene import AUTO_MAP, MAP_COST_IN_RAYS, BakeError, BakeSettings, LightSnapshot, MeshSnapshot, validate_settings
 
@@ -384,9 +385,9 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         inner = np.einsum("nk,nkc->nc", texels.covered_centroids(uv_page, cover), world[tri], optimize=True)
         normals = np.einsum("nk,nkc->nc", b, corner_normals[tri], optimize=True)
         face = np.cross(world[tri, 1] - world[tri, 0], world[tri, 2] - world[tri, 0])
-        face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), 1e-300)
+        face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), TINY)
         length = np.linalg.norm(normals, axis=1, keepdims=True)
-        normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-300), face)
+        normals = np.where(length > 1e-12, normals / np.maximum(length, TINY), face)
         geo = face * np.where(np.einsum("ij,ij->i", face, normals, optimize=True) < 0, -1.0, 1.0)[:, None]
         size = texels.texel_world_size(uv_page, world)[tri]
         points, pulled = texels.reach_from_inside(tracer, points, inner, geo)
@@ -422,8 +423,6 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
                    for sun in active_lights if sun.kind == "SUN" and sun.casts_shadows}
     map_suns = [l for l in active_lights if sun_methods.get(id(l), "rays") != "rays"]
     if map_suns:
-        from . import shadowmap
-
         phases.begin("shadow map")
         for sun in map_suns:
             visibility, _, _ = shadowmap.sun_visibility(
@@ -444,8 +443,6 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
     direct_rays = tracer.ray_count - rays_before
     indirect_stats = None
     if settings.bounces > 0:
-        from . import indirect
-
         phases.begin("indirect")
 
         built = []  # the first lookup, whose triangles' places the others keep
@@ -462,9 +459,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
         albedo = np.concatenate([m.albedo[usable[id(m)]] for m in casters]).astype(np.float32)
         sky_photons = None
         if sky is not None and not sky.prt and settings.bounces >= 2:  # the sky's bounces 2..N
-            from .skylight import SkyPhotonSource
-
-            sky_photons = SkyPhotonSource(sky, cache_dir=cache_dir)
+            sky_photons = skylight.SkyPhotonSource(sky, cache_dir=cache_dir)
         out = indirect.indirect_light(tracer, points, normals, geo, active_lights, emitters, albedo,
                                       dict(preset=settings.indirect, bounces=settings.bounces,
                                            photons=settings.photons, cut_threshold=settings.cut_threshold,
@@ -481,8 +476,6 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
 
     transfer = None
     if sky is not None:
-        from . import skylight
-
         phases.begin("sky")
         reflect = None
         if sky.interreflection or settings.bounces > 0:  # sky light feeds the bounce

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import direct
+from .numerics import TINY
 from .raytrace import ray_offset
 from .texels import orthonormal_basis
 
@@ -146,7 +147,7 @@ def sample_source(source, n: int, rng, scene_bounds):
         up = normals * side
         d = cosine_directions(up, rng.random((n, 2)))
         # Both sides, cosine-weighted: flux per photon 2 pi L / pdf_area / n.
-        flux = 2 * np.pi * radiance / np.maximum(pdf, 1e-300)[:, None] / n
+        flux = 2 * np.pi * radiance / np.maximum(pdf, TINY)[:, None] / n
         origins = points + up * ray_offset(points, extent)[:, None]
         return origins, d, flux
     light = source
@@ -273,7 +274,7 @@ def russian_roulette(flux: np.ndarray, albedo: np.ndarray, u: np.ndarray):
     """
     reflected = flux * albedo
     top = flux.max(axis=1)
-    q = np.where(top > 0, reflected.max(axis=1) / np.maximum(top, 1e-300), 0.0)
+    q = np.where(top > 0, reflected.max(axis=1) / np.maximum(top, TINY), 0.0)
     alive = u < q
     new_flux = reflected[alive] / q[alive, None]
     return alive, new_flux

@@ -12,6 +12,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from .numerics import TINY
+
 MISS = np.float32(1e30)
 CHUNK = 65536
 
@@ -76,7 +78,7 @@ class Tracer:
         edge2 = self.vertices[self.triangles[:, 2]] - self.vertices[self.triangles[:, 0]]
         normal = np.cross(edge1.astype(np.float64), edge2.astype(np.float64))
         length = np.linalg.norm(normal, axis=1, keepdims=True)
-        self.face_normals = (normal / np.maximum(length, 1e-300)).astype(np.float32)
+        self.face_normals = (normal / np.maximum(length, TINY)).astype(np.float32)
 
     def offset(self, points: np.ndarray) -> np.ndarray:
         """Per-point self-intersection offset in metres, (N,) float32."""

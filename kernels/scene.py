@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .numerics import TINY
+
 
 class BakeError(Exception):
     """Bad input or a failed bake; the message is meant for the user."""
@@ -49,7 +51,7 @@ class MeshSnapshot:
             h.update(str(array.shape).encode())
             h.update(array.tobytes())
         # World scale changes texel density, so it is part of the key.
-        h.update(np.float64(self.world_area() / max(self.local_area(), 1e-300)).round(6).tobytes())
+        h.update(np.float64(self.world_area() / max(self.local_area(), TINY)).round(6).tobytes())
         h.update(repr(extra).encode())
         return h.hexdigest()
 
@@ -65,10 +67,6 @@ class MeshSnapshot:
         if self.local_positions is None:
             return self.world_area()
         return float(self.triangle_areas(self.local_positions).sum())
-
-
-LIGHT_KINDS = ("POINT", "SPOT", "SUN", "AREA")
-AREA_SHAPES = ("SQUARE", "RECTANGLE", "DISK", "ELLIPSE")
 
 
 @dataclass

@@ -38,6 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import atmosphere, cie, prt, sh
+from .numerics import TINY
+from .photons import bounding_sphere
 from .scene import BakeError
 from .solar import solar_position, sun_direction
 from .texels import orthonormal_basis
@@ -378,7 +380,7 @@ def _shape_at_azimuth_zero(spec: SkySpec, elevation_deg: float, bands: int, cach
     dirs, weights = sh.sphere_quadrature(ATMOSPHERE_QUADRATURE)
     values = atmosphere.sky_radiance(tables, float(spec.altitude), dirs, sun_direction(elevation_deg, 0.0))
     level = atmosphere.sky_irradiance(tables, float(spec.altitude), sun_direction(elevation_deg, 0.0))[0]
-    return sh.project(values, dirs, weights, bands) / np.maximum(level, 1e-300)
+    return sh.project(values, dirs, weights, bands) / np.maximum(level, TINY)
 
 
 def _finish(spec: SkySpec, coefficients: np.ndarray) -> np.ndarray:
@@ -736,8 +738,6 @@ class SkyPhotonSource:
     casts_shadows = True
 
     def __init__(self, spec: SkySpec, resolution: int = 64, cache_dir: str | None = None):
-        from .photons import bounding_sphere  # photons imports nothing of the sky
-
         self._bounding_sphere = bounding_sphere
         rows, cols = int(resolution), 2 * int(resolution)
         self.z_edges = np.linspace(-1.0, 1.0, rows + 1)
