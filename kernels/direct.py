@@ -40,18 +40,16 @@ ADAPTIVE_ERROR = 0.01
 # Lights with a closed form (emissive triangles, rectangular area lights of full spread, point
 # lights' spheres or Soft Falloff disks wholly above the horizon): the texel's unshadowed
 # irradiance is exact and its rays estimate only the shadowed fraction, sum(f V) / sum(f) over
-# the same samples (Heitz, Hill & McGuire 2018).  Where nothing shadows, that fraction is 1
-# with no noise.  Not within NEAR_FIELD footprints of a light (the closed form is the texel
-# centre's, the bake the footprint's mean), and only with ANALYTIC_RAYS samples or more per
-# polygon: a texel and polygon's closed form costs 0.5-0.7 us here (1.3-1.8 us where the
-# horizon clips it), about as much as 3-8 shadow rays.  Cornell box, preview's 128 emissive
-# rays: direct error against Cycles' Direct bake 0.0114 -> 0.0056 (best 98%) in 0.41 -> 0.21 s.
+# the same samples (Heitz, Hill & McGuire 2018), so where nothing shadows there is no noise.
+# Not within NEAR_FIELD footprints of a light (the closed form is the texel centre's, the bake
+# the footprint's mean), and only with ANALYTIC_RAYS samples or more per polygon, where the
+# closed form costs less than the rays it saves (docs/tuning-history.md).
 NEAR_FIELD = 4.0
 PICK_FLOOR = 0.1  # direct_light's pick_lights: the least chance a light is traced at a point
 ANALYTIC_RAYS = 8
 # Up to RANKED_TRIANGLES emissive triangles each take the R2 points in their own order (the
 # k-th sample on a triangle takes point k), so each is stratified alone, where every other
-# point of R2 is not: Cornell box, preview, direct error 0.0056 -> 0.0043.
+# point of R2 is not.
 RANKED_TRIANGLES = 16
 
 
@@ -616,8 +614,7 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
         if r > 0 and light.soft_falloff and light.kind == "POINT":
             # Cycles' Soft Falloff (intern/cycles/kernel/light/point.h): a Lambertian disk of
             # radius r facing the shading point, of the sphere's radiance P / (4 pi^2 r^2),
-            # sampled uniformly by area.  Cycles' parity, a point light of radius 0.25: mean
-            # 1.014 -> 1.004 of Cycles', best 98% 0.013 -> 0.005 against the sphere.
+            # sampled uniformly by area.
             dx, dy = concentric_disk(u)
             x = centre + r * (t * dx[..., None] + b * dy[..., None])
             to_x = x - o

@@ -33,17 +33,11 @@ RAYS_PER_CHUNK = 1 << 18
 GATHER_RAYS_PER_CHUNK = 1 << 16  # trace_gather's chunks: small enough that every core has some
 PAIRS_PER_CHUNK = 1 << 20
 POINTS_PER_CLUSTER = 16  # k-means runs on this many texels per cluster, drawn at random
-# One k-means step after the seeding places centres as well as three (tradeoff bench, 3
-# bounces: Cornell preview 0.0171 both over three seeds, the demo level's production 0.0163
-# / 0.0162, the window room's 0.0082 / 0.0083), each step costing about 0.3 s of the window
-# room's production bake (interleaved runs: 3.6-3.7, 3.9-4.0, 4.0-4.3 s for 1, 2, 3 steps).
-# None at all raises Cornell to 0.0204 and the level to 0.0223.
+# One k-means step after the seeding places centres about as well as three, for a third of
+# their time; none at all costs accuracy (docs/tuning-history.md).
 KMEANS_ITERATIONS = 1
-# Blend's plane fit: its ridge over the records' spread.  Tradeoff scenes, one seed, the
-# weighted mean -> 0.3: draft Cornell 0.0169 -> 0.0156, window 0.0113 -> 0.0105, demo level
-# 0.0285 -> 0.0250, level_380k 0.0324 -> 0.0287; production 0.0115 -> 0.0105, 0.0080 ->
-# 0.0079, 0.0169 -> 0.0151, 0.0209 -> 0.0196, in the same time.  Cornell draft / preview at
-# 0.1: 0.0159 / -, 1.0: 0.0153 / 0.0132, 0.3: 0.0156 / 0.0126.
+# The ridge of blend's plane fit, over the records' spread: it damps the fit where few records
+# disagree, which beat the plain weighted mean on every bench scene (docs/tuning-history.md).
 RIDGE = 0.3
 
 

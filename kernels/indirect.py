@@ -9,13 +9,10 @@ Bounce limit N (Cycles' diffuse bounces): the texel receives light that was
 reflected 1..N times.  A gather ray's hit y reflects once more, so the
 radiance leaving y is albedo / pi x E(y) with E(y) holding light of 0..N-1
 reflections:
-- direct_at_hits "exact": E(y) = direct light of the scene's lights at y
-  (shadow rays, direct.direct_light, unbiased) + photons of bounce 1..N-1.
-  With N = 1 no photon is traced;
-- direct_at_hits "photons": E(y) = photons of bounce 0..N-1 (cheaper with
-  many lights; the density estimate blurs direct shadows at y, which the
-  gather then averages).
-Emissive surfaces in the ray scene light y by shadow rays in either mode:
+E(y) = direct light of the scene's lights at y (shadow rays,
+direct.direct_light, unbiased) + photons of bounce 1..N-1.  With N = 1 no
+photon is traced.
+Emissive surfaces in the ray scene light y by shadow rays too:
 direct.direct_light combines area sampling with hemisphere rays (balance
 heuristic), which bounds the variance next to a large emitter.  Their bounce-0
 photons would blur a lamp's own bright patch into its surroundings: a lamp
@@ -46,64 +43,14 @@ import time
 
 import numpy as np
 
-from . import direct, gather, photons
+from . import direct, gather, photons, presets
 from .cut import IlluminationCut, PhotonEstimate
 from .scene import BOUNCE_SOURCES, BakeError, BakeSettings
 
-PRESETS = {
-    # bench/indirect_kernels.py (kernels only, so photons: no lightmap to read), 4 bounces, 2
-    # cores: seconds and RMS error against the closed forms for 41k texels in a sphere (point
-    # light) / 58k texels in an emissive room: draft 0.76 s 0.43% / 0.91 s 1.39%; preview 1.6 s
-    # 0.30% / 1.8 s 1.04%; production 3.4 s 0.21% / 3.9 s 0.82% (the presets share one random
-    # stream: preview's room reads 0.75-1.00% as draft before it changes).  The 2009 talk's
-    # size (253k triangles, 12 lights, 700k photons, 500k texels) bakes at preview in 22.5 s
-    # and 1.64 GB peak (--scale).  Photon counts and cut thresholds apply where the bounces come from
-    # photons (bounce_source "photons", or a reflector without a lightmap); gather hits trace
-    # one shadow ray per light where they cannot read the lightmap (two at production took
-    # +0.4-1.4 s on the tradeoff bench's scenes for the same error).
-    "draft": dict(photons=100_000, photons_per_estimate=50, cut_threshold=0.3, texels_per_cluster=16,
-                  max_clusters=2000, gather_rays=128, accuracy=0.4, refine_levels=1, direct_at_hits="exact",
-                  shadow_samples=1),
-    "preview": dict(photons=300_000, photons_per_estimate=100, cut_threshold=0.2, texels_per_cluster=12,
-                    max_clusters=4000, gather_rays=160, accuracy=0.3, refine_levels=2, direct_at_hits="exact",
-                    shadow_samples=1),
-    "production": dict(photons=500_000, photons_per_estimate=150, cut_threshold=0.1, texels_per_cluster=6,
-                       max_clusters=8000, gather_rays=256, accuracy=0.25, refine_levels=1, direct_at_hits="exact",
-                       shadow_samples=1),
-}
-# Clusters scale with the texels (the surface baked): a fixed count had gathered at every
-# second texel of the Cornell box (7.7k texels, 4000 clusters) and left the demo level (46k
-# texels) too coarse, where clusters set the error: draft 400 -> 1000 clusters took its error
-# from 0.073 to 0.052 for +0.1 s, preview 1500 -> 3000 from 0.037 to 0.030 (bench/tradeoff.py
-# scenes, 3 bounces).  max_clusters bounds a large level's gather: the talk's 500k texels
-# at preview, 16 texels per cluster and no bound, gathered at 54k clusters in 174 s and 8.0 GB
-# (bench/indirect_kernels.py --scale).  ``clusters`` (a count) overrides both.  Both count
-# seeds: cluster_shading_points adds one where a run spans a crease or both faces of a thin
-# wall, so the first level gathers at 1.3-2x them (production: Cornell 1738 for 1292, the
-# window room 8045 for 4200, the demo level 14394 for 7632), as in every figure here.  With the
-# lightmap passes, preview's 16 texels per cluster and 128 rays -> 20 and 160 (the same rays)
-# took the window room from 0.0104-0.0106 at 2.0-2.6 s to 0.0095-0.0101 at 1.7-2.0 s (two
-# seeds); the demo level and level_380k kept their error in the same or less time, the
-# Cornell box read 0.0180-0.0186 instead of 0.0177-0.0182.  Once the gather ran on both
-# cores with one k-means step, draft's 48 texels per cluster, 1000 clusters at most and 64
-# rays -> 24, 2000 and 128 took the demo level from 0.044 to 0.029 (1.9 -> 2.7 s), level_380k
-# from 0.045 to 0.032 (4.7 -> 5.6 s), the window room from 0.0155 to 0.0114, the Cornell box
-# from 0.030 to 0.021 (three seeds, 0.33 -> 0.40 s); preview's 20 texels per cluster and 3000
-# clusters at most -> 12 and 4000 took them from 0.0253 to 0.0212, 0.0278 to 0.0243, 0.0103
-# to 0.0095 and 0.0176 to 0.0158 for 0-20% more time.  Production at 4 texels per cluster or
-# 384 rays: mixed (the window room worse, the rest 4-9% better for 14-50% more time).  Draft
-# 24 -> 16 texels per cluster (interleaved, two seeds): the Cornell box 0.0207 at 0.35 s ->
-# 0.0175 at 0.45 s, the window room 0.0122 -> 0.0112, the demo level 0.0295 -> 0.0288,
-# level_380k 0.0332 -> 0.0322 in the same time; the emissive room's closed form (a uniform
-# field, where coarser records average more rays) 1.06% -> 1.29%.  Production's second
-# refinement level -> one (two seeds): the same error within 0.0001 on the four tradeoff scenes
-# in 5-11% less time (Cornell 1.27 -> 1.15 s, window 2.65 -> 2.35 s, demo level 7.1 -> 6.5 s,
-# level_380k 10.05 -> 9.6 s); at preview it bought 0-0.0005 for 3-6% of the time and stays.
+# The indirect pass's part of each preset (kernels.presets), by preset name.
+PRESETS = {name: preset["indirect"] for name, preset in presets.PRESETS.items()}
 # About how many lights a gather hit that cannot read the lightmap traces where the scene has
-# more (direct_light's pick_lights; None: every light).  Interleaved, two seeds, the demo level
-# (9 lights) every light -> 3: production 4.59 -> 4.04 s, preview 3.19 -> 3.00 s, draft 1.87 ->
-# 1.84 s, level_380k production 6.55 -> 5.98 s, each at the same error within 0.0001 (2: the
-# same times, 0.0001-0.0002 more error at preview and production).
+# more (direct_light's pick_lights; None: every light): fewer lights, the same error.
 HIT_LIGHTS = 3.0
 LOOKUP_MIN_RAYS = 2  # shadow rays per gather hit from which hits read the direct lightmap instead
 DEFAULTS = dict(preset="preview", bounces=4, clusters=None, refine_tolerance=0.15, cluster_budget=4.0, probes=256,
@@ -122,8 +69,6 @@ def resolve_settings(settings: dict | None = None) -> dict:
     values.update(PRESETS[name])
     values.update({k: v for k, v in settings.items() if v is not None})
     values["preset"] = name
-    if values["direct_at_hits"] not in ("exact", "photons"):
-        raise BakeError(f"direct_at_hits must be 'exact' or 'photons', not {values['direct_at_hits']!r}")
     if values["bounce_source"] not in BOUNCE_SOURCES:
         raise BakeError(f"bounce source {values['bounce_source']!r}: choose one of {', '.join(BOUNCE_SOURCES)}")
     if values["clusters"] is None and not (int(values["texels_per_cluster"]) >= 1):
@@ -154,8 +99,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     are stored from their first reflection on: the gather adds the sky's bounces 2..N.
     lightmap_lookup: None, or a callable (indirect=None) returning the bake's direct lightmap,
     with ``indirect`` (N, 3) at the texels as a second field (kernels.lightmap.LightmapLookup),
-    called only if the hits read it.  With direct_at_hits "exact", a gather hit on a baked
-    surface reads its direct light there instead of tracing shadow rays (the lightmap holds
+    called only if the hits read it.  A gather hit on a baked surface reads its direct light there instead of tracing shadow rays (the lightmap holds
     the lights' and the emitters' direct light, so only where both would be exact: every
     emitter in the ray scene).  Where the texels are fewer than the first level's gather
     rays, the cut is looked up once per texel and the hits read that field instead of the cut.
@@ -192,8 +136,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     if bounces <= 0 or n == 0 or len(tracer.triangles) == 0 or not (active or has_emitters or has_sky):
         return result, stats
 
-    exact_direct = s["direct_at_hits"] == "exact"
-    first = 1 if exact_direct else 0
+    first = 1  # the lights' direct light at the hits is traced, not photons'
     # Emitters in the ray scene are sampled at the hits with MIS (bounded variance); only
     # emitters the rays cannot find need their direct light from bounce-0 photons.
     emitters_exact = has_emitters and bool(getattr(emitters, "traced", False))
@@ -201,7 +144,7 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     cut = None
     # Where every surface that reflects is baked, the hits of bounce k read bounces 1..k-1
     # from the lightmap of an earlier gather pass: no photons at all.
-    bounces_from_map = (s["bounce_source"] == "auto" and lightmap_lookup is not None and exact_direct
+    bounces_from_map = (s["bounce_source"] == "auto" and lightmap_lookup is not None
                         and bounces >= 2 and (emitters_exact or not has_emitters) and not has_sky)
     earlier = {"map": None}  # the texels' bounces so far, for the passes' hits to read
     reflects = albedo.max(axis=1) > 0
@@ -251,13 +194,12 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     if clusters is None:
         clusters = min(max(1, -(-n // int(s["texels_per_cluster"]))), int(s["max_clusters"]))
     clusters = int(clusters)
-    # The lightmap's direct light is the lights' and the emitters' together.  Reading it costs
-    # about as much as two shadow rays (window room, one soft sun, 1.2M hits: 0.4-0.6 s either
-    # way), and it is the texels' many-ray average where the hit's own few rays of a soft
-    # light or an emitter are noisy (Cornell box preview 0.0242 -> 0.0230).
+    # The lightmap's direct light is the lights' and the emitters' together: reading it costs
+    # about as much as two shadow rays and is the texels' many-ray average, where the hit's own
+    # few rays of a soft light or an emitter are noisy.
     rays_per_hit = (sum(direct.light_sample_count(l, hit_settings) for l in active)
                     + (2 * hit_settings.emissive_samples if has_emitters else 0))
-    direct_from_map = (lightmap_lookup is not None and exact_direct and (emitters_exact or not has_emitters)
+    direct_from_map = (lightmap_lookup is not None and (emitters_exact or not has_emitters)
                        and rays_per_hit >= LOOKUP_MIN_RAYS)
     # A cut lookup per texel, read bilinearly by the hits, costs less than one per hit where
     # the texels are fewer than the first level's gather rays (the cut's light is smooth; the
@@ -328,17 +270,16 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
             stats["cut lookups"] += len(todo)
             stats["exact lookups"] += int(exact.sum())
         seconds["illumination cut" if cut is not None else "direct at gather hits"] += time.perf_counter() - start
-        if exact_direct or emitters_exact:
-            clock = time.perf_counter()
-            rays_before = tracer.ray_count
-            traced = from_map(0, "direct lookups at hits") if direct_from_map else slice(None)
-            at = (y, ny) if isinstance(traced, slice) else (y[traced], ny[traced])
-            if len(at[0]):
-                e[traced] += np.pi * direct.direct_light(
-                    tracer, at[0], at[1], at[1], active if exact_direct else [],
-                    emitters if emitters_exact else None, hit_settings, rng, pick_lights=HIT_LIGHTS)
-            stats["direct rays at hits"] += tracer.ray_count - rays_before
-            seconds["direct at gather hits"] += time.perf_counter() - clock
+        clock = time.perf_counter()
+        rays_before = tracer.ray_count
+        traced = from_map(0, "direct lookups at hits") if direct_from_map else slice(None)
+        at = (y, ny) if isinstance(traced, slice) else (y[traced], ny[traced])
+        if len(at[0]):
+            e[traced] += np.pi * direct.direct_light(
+                tracer, at[0], at[1], at[1], active, emitters if emitters_exact else None, hit_settings, rng,
+                pick_lights=HIT_LIGHTS)
+        stats["direct rays at hits"] += tracer.ray_count - rays_before
+        seconds["direct at gather hits"] += time.perf_counter() - clock
         inside["seconds"] += time.perf_counter() - start
         e *= albedo_at(y, ny, prim) / np.pi
         if everything:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .numerics import TINY
+from .presets import PRESETS
 
 
 class BakeError(Exception):
@@ -134,27 +135,10 @@ class BakeSettings:
 
     @staticmethod
     def preset(name: str, **overrides) -> "BakeSettings":
-        # Shadow rays balance the direct light's noise against the indirect pass's error at
-        # the same preset: with 8 / 32 rays the direct noise had dominated (bench/tradeoff.py,
-        # best-98% error: Cornell box draft 0.052 -> 0.035 with 32 rays for +0.1 s, preview
-        # 0.025 -> 0.020 with 64 for +0.1 s; the demo level preview 0.032 -> 0.028), and
-        # adaptive shadow rays (direct.py) make the extra rays cheap where nothing varies.
-        # Emissive rays are adaptive too, and each preset takes twice the shadow rays' count:
-        # Cornell box (one emissive lamp; 32 / 64 / 128 emissive rays -> these) draft 0.3 s
-        # 0.040 -> 0.4 s 0.031, preview 0.5 s 0.026 -> 0.8 s 0.018, production 1.3 s 0.015 ->
-        # 1.7 s 0.012, Cycles' time at equal error over Zenith's 4.6 / 5.8 / 6.6x -> 5.7 / 7.1 / 7.4x.
-        # With the closed-form unshadowed light, production's 128 / 256 -> 96 / 192 (interleaved
-        # runs, 3 bounces): Cornell 1.27 s 0.0118 -> 1.10 s 0.0115 (three seeds), level_380k
-        # 10.7 s 0.0208 -> 9.6 s 0.0210, the demo level 8.0 s 0.0166 -> 7.0 s 0.0170, the
-        # window room 2.85 s 0.0081 -> 2.65 s 0.0082 (64 / 128: 0.0122, 0.0213).
-        table = {
-            "draft": dict(shadow_samples=32, emissive_samples=64, sun_shadows="auto", sky_rays=32),
-            "preview": dict(shadow_samples=64, emissive_samples=128, sky_rays=64),
-            "production": dict(shadow_samples=96, emissive_samples=192, sky_rays=256),
-        }
-        if name not in table:
-            raise BakeError(f"unknown preset {name!r}; choose one of {', '.join(table)}")
-        values = dict(table[name], indirect=name)
+        """The settings of preset ``name`` (kernels.presets), with the overrides that are not None."""
+        if name not in PRESETS:
+            raise BakeError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+        values = dict(PRESETS[name]["bake"], indirect=name)
         values.update({k: v for k, v in overrides.items() if v is not None})
         return BakeSettings(**values)
 
@@ -162,9 +146,8 @@ class BakeSettings:
 SUN_SHADOW_METHODS = ("rays", "pcf", "vsm", "esm", "esm-log", "evsm2", "evsm4", "auto")
 BOUNCE_SOURCES = ("auto", "photons")  # where gather hits find the light of bounces 1..N-1 (kernels.indirect)
 AUTO_MAP = "evsm4"  # the filter "auto" picks where a map costs less than shadow rays
-# Rendering and filtering an EVSM4 map of size^2 texels costs about as much as this many
-# size^2 shadow rays do in the direct pass: 2.0-2.45 s at 2048^2 (bench/shadowmaps.py, the
-# tradeoff bench's draft bakes) against 2-4 million shadow rays a second there (bench/direct.py).
+# A shadow map of size^2 texels costs about as much as this many size^2 shadow rays (render and
+# filter against the direct pass's rays a second; docs/tuning-history.md).
 MAP_COST_IN_RAYS = 2.0
 MAX_PAGE_SIZE = 16384
 MIN_PAGE_SIZE = 16

@@ -98,14 +98,13 @@ def sphere_closed_form(power, area, rho, bounces):
 
 
 @pytest.mark.parametrize("inward", [True, False])
-@pytest.mark.parametrize("mode", ["exact", "photons"])
-def test_sphere_indirect_irradiance_is_uniform_rho_phi_over_4_pi_r2_1_minus_rho(inward, mode):
+def test_sphere_indirect_irradiance_is_uniform_rho_phi_over_4_pi_r2_1_minus_rho(inward):
     """rho Phi / (4 pi R^2 (1 - rho)) for unlimited bounces (here 12: rho^12 = 2e-4), on the inner
     surface whichever way the mesh's triangles wind.  Measured over 4 seeds: mean within 0.9%,
     every texel within 4.5%; asserted 2% and 8%."""
     tracer, points, normals, lights, albedo, area, rng = sphere_case(rho=0.5, inward=inward)
     value, stats = indirect.indirect_light(tracer, points, normals, normals, lights, None, albedo,
-                                           dict(FAST, bounces=12, direct_at_hits=mode), rng)
+                                           dict(FAST, bounces=12), rng)
     expected = sphere_closed_form(100.0, area, 0.5, 12)
     assert abs(4 * np.pi * 2.0 ** 2 - area) / area < 0.02  # the mesh is close to the sphere
     assert value[:, 0].mean() == pytest.approx(expected, rel=0.02)
@@ -118,7 +117,7 @@ def test_sphere_first_bounce_alone_is_rho_phi_over_4_pi_r2():
     of a point light's 1 / d^2 direct light); asserted 1% and 12%."""
     tracer, points, normals, lights, albedo, area, rng = sphere_case(rho=0.7)
     value, stats = indirect.indirect_light(tracer, points, normals, normals, lights, None, albedo,
-                                           dict(FAST, bounces=1, direct_at_hits="exact"), rng)
+                                           dict(FAST, bounces=1), rng)
     expected = sphere_closed_form(100.0, area, 0.7, 1)
     assert stats["photons emitted"] == 0
     assert value[:, 0].mean() == pytest.approx(expected, rel=0.01)
@@ -307,16 +306,15 @@ def test_cut_with_threshold_zero_is_the_full_photon_estimate():
 
 
 def test_error_falls_as_photons_and_gather_rays_grow():
-    """Inside the sphere (2 bounces, photons for all light at the gather hits), the RMS error
-    against the closed form drops as photons and gather rays grow.  Measured: 4.9% (3k photons,
-    8 rays), 1.8% (20k, 32), 0.9% (100k, 96)."""
+    """Inside the sphere (2 bounces: the hits' direct light by shadow rays, their first bounce
+    from photons), the RMS error against the closed form drops as photons and gather rays grow.
+    Measured over two seeds: 7.5-7.8% (3k photons, 8 rays), 2.7-2.9% (20k, 32), 1.6-2.2% (100k, 96)."""
     tracer, points, normals, lights, albedo, area, rng = sphere_case(rho=0.5)
     expected = sphere_closed_form(100.0, area, 0.5, 2)
     errors = []
     for count, rays in ((3_000, 8), (100_000, 96)):
         value, _ = indirect.indirect_light(tracer, points, normals, normals, lights, None, albedo,
-                                           dict(FAST, bounces=2, direct_at_hits="photons", photons=count,
-                                                gather_rays=rays), rng)
+                                           dict(FAST, bounces=2, photons=count, gather_rays=rays), rng)
         errors.append(np.sqrt(np.mean((value / expected - 1) ** 2)))
     assert errors[1] < 0.5 * errors[0]
     assert errors[1] < 0.03
