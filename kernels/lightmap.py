@@ -256,7 +256,7 @@ def page_images(pages_texels, values):
         yield image.reshape(height, width, -1), mask.reshape(height, width)
 
 
-def lightmap_lookup(tracer, casters, targets, usable, pages_texels, values, like=None) -> LightmapLookup:
+def lightmap_lookup(scene: BakeScene, pages_texels, values, like=None) -> LightmapLookup:
     """Pages of texel values (N, 3 F), dilated by two texels, and, per ray-scene triangle,
     where it lies on them: for gather hits to read (LightmapLookup).  like: an earlier lookup
     of the same bake, whose triangles' places are kept (only the values are new)."""
@@ -267,11 +267,12 @@ def lightmap_lookup(tracer, casters, targets, usable, pages_texels, values, like
         covered.append(mask)
     if like is not None:
         return like.with_pages(pages, covered)
+    tracer, targets, usable = scene.tracer, scene.targets, scene.usable
     count = len(tracer.triangles)
     prim_page = np.full(count, -1, np.int64)
     prim_uv = np.zeros((count, 3, 2))
     prim_side = np.ones(count)
-    prim_base = prim_offsets(casters, usable)
+    prim_base = prim_offsets(scene.casters, usable)
     for index, entry in enumerate(pages_texels):
         for i, uv_px in entry[-1]:
             m = targets[i]
@@ -302,28 +303,80 @@ def albedo_lookup(albedo_pages, pages_texels, lookup):
     return lookup(texel_values(pages_texels, albedo_pages), direct=False)
 
 
-def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,
-         layout_pages, progress=None, cancelled=None, sky=None, cache_dir: str | None = None,
-         albedo_pages=None) -> BakeResult:
-    """Bake direct light into lightmap pages.
+@dataclass
+class BakeScene:
+    """What one bake lights and traces, after the input checks.
 
-    Each baked mesh carries ``lightmap_uv`` in [0, 1] of its ``page``;
-    layout_pages: (width, height) per page, from ``layout``.
-    sky: a kernels.skylight.SkySpec or None.  Its light is added to the texels
-    at its time of day, or, with ``sky.prt``, kept as per-texel SH transfer
-    pages (BakeResult.transfer_pages) so the add-on can relight it.
-    Raises BakeError on bad input, Cancelled on cancel.
+    meshes: the checked meshes (those with faces).  targets: those baked.  casters: those in
+    the ray scene (they cast shadows or are baked).  usable: {id(mesh): (T,) bool} triangles
+    with an area.  emissive: (mesh, (T,) bool) for each mesh with usable emissive triangles.
+    lights: the lights with power.  sky: a kernels.skylight.SkySpec or None.  tracer: the ray
+    scene of the casters (``ray_scene``), once built.
     """
-    validate_settings(settings)
-    warnings: list[str] = []
-    phases = Phases(progress)
-    rng = np.random.default_rng(settings.seed)
 
-    def check_cancel():
-        if cancelled is not None and cancelled():
+    meshes: list
+    targets: list
+    casters: list
+    usable: dict
+    emissive: list
+    lights: list
+    sky: object = None
+    tracer: Tracer | None = None
+
+
+@dataclass
+class BakeRun:
+    """One bake's settings and running state: its random stream (drawn from in stage order), its
+    phase clock, the user's cancel test and the unwrap and sky cache folder."""
+
+    settings: BakeSettings
+    rng: np.random.Generator
+    phases: Phases
+    cancelled: object = None
+    cache_dir: str | None = None
+
+    def check_cancel(self):
+        if self.cancelled is not None and self.cancelled():
             raise Cancelled()
 
-    phases.begin("snapshot checks")
+
+@dataclass
+class BakeTexels:
+    """Every page's texels, in page order.
+
+    sizes: (width, height) of every page of the layout.
+    pages: per page with texels (page, width, height, Coverage, valid (N,) bool, uv_px (T, 3, 2),
+    members [(target index, uv_px)]).  points, normals, geo: (V, 3) of the V valid texels of every page
+    in order (world, metres; unit shading normals; unit geometric normals on their side).
+    footprints: their texels.Footprint.  leak_moved, buried: texels moved out of a leak, and
+    texels left inside geometry (dropped).
+    """
+
+    sizes: list
+    pages: list
+    points: np.ndarray
+    normals: np.ndarray
+    geo: np.ndarray
+    footprints: texels.Footprint
+    leak_moved: int
+    buried: int
+
+
+@dataclass
+class DirectPass:
+    """The direct pass's result: light (V, 3) float32 E / pi at the texels, the emitters
+    (direct.EmitterSet or None), {id(sun): method} of the suns that cast shadows, its shadow
+    rays and seconds."""
+
+    light: np.ndarray
+    emitters: object
+    sun_methods: dict
+    rays: int
+    seconds: float
+
+
+def bake_scene(meshes: list[MeshSnapshot], lights: list[LightSnapshot], sky, warnings: list) -> BakeScene:
+    """The bake's meshes and lights sorted by role; BakeError where nothing can be baked or lit."""
     meshes = check_meshes(meshes, warnings)
     targets = [m for m in meshes if m.bake]
     if not targets:
@@ -340,161 +393,186 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
     active_lights = [l for l in lights if np.max(l.power) > 0]
     if not active_lights and not emissive_tris and sky is None:
         raise BakeError("the scene has no lights and no emissive surfaces: there is nothing to bake")
-
-    phases.begin("ray scene")
     casters = [m for m in meshes if m.casts_shadows or m.bake]
+    return BakeScene(meshes, targets, casters, usable, emissive_tris, active_lights, sky)
+
+
+def ray_scene(scene: BakeScene) -> Tracer:
+    """The tracer of the casters' usable triangles, in order (prim_offsets numbers them)."""
     vertex_blocks, triangle_blocks, base = [], [], 0
-    for m in casters:
-        ok = usable[id(m)]
+    for m in scene.casters:
+        ok = scene.usable[id(m)]
         vertex_blocks.append(m.positions)
         triangle_blocks.append(m.triangles[ok] + base)
         base += len(m.positions)
-    tracer = Tracer(np.concatenate(vertex_blocks), np.concatenate(triangle_blocks))
-    check_cancel()
+    return Tracer(np.concatenate(vertex_blocks), np.concatenate(triangle_blocks))
 
-    phases.begin("pages")
-    page_members: dict[int, list] = {}
-    page_sizes = [tuple(p) for p in layout_pages]
+
+def page_members(targets: list, page_sizes: list) -> dict:
+    """{page: [(target index, uv_px (T, 3, 2) in texels of the page)]}; BakeError for a target
+    without lightmap UVs."""
+    members: dict[int, list] = {}
     for i, m in enumerate(targets):
         if m.lightmap_uv is None or m.page is None or not (0 <= m.page < len(page_sizes)):
             raise BakeError(f"{m.name}: has no lightmap UVs; unwrap before baking")
         width, height = page_sizes[m.page]
         uv_px = m.lightmap_uv * np.array([width, height], np.float32)
-        page_members.setdefault(m.page, []).append((i, uv_px))
+        members.setdefault(m.page, []).append((i, uv_px))
+    return members
 
-    phases.begin("texels")
+
+def page_texels(run: BakeRun, scene: BakeScene, members: dict, page_sizes: list) -> BakeTexels:
+    """Every page's texels placed on their triangles and moved out of leaks (texels.py)."""
+    tracer = scene.tracer
     pages_texels = []
     all_points, all_normals, all_geo, all_footprints = [], [], [], []
     leak_moved = leak_buried = 0
-    for page, members in sorted(page_members.items()):
+    for page, page_members_ in sorted(members.items()):
         width, height = page_sizes[page]
-        uv_blocks, world_blocks, normal_blocks, owner_blocks = [], [], [], []
-        for i, uv_px in members:
-            m = targets[i]
-            ok = usable[id(m)]
+        uv_blocks, world_blocks, normal_blocks = [], [], []
+        for i, uv_px in page_members_:
+            m = scene.targets[i]
+            ok = scene.usable[id(m)]
             uv_blocks.append(uv_px[ok])
             world_blocks.append(m.positions[m.triangles[ok]])
             normal_blocks.append(m.corner_normals[ok])
         uv_page = np.concatenate(uv_blocks)
         world = np.concatenate(world_blocks).astype(np.float64)
         corner_normals = np.concatenate(normal_blocks).astype(np.float64)
-        cover = texels.rasterize(uv_page, width, height)
-        b = cover.bary.astype(np.float64)
-        tri = cover.triangle
-        points = np.einsum("nk,nkc->nc", b, world[tri], optimize=True)
-        inner = np.einsum("nk,nkc->nc", texels.covered_centroids(uv_page, cover), world[tri], optimize=True)
-        normals = np.einsum("nk,nkc->nc", b, corner_normals[tri], optimize=True)
-        face = np.cross(world[tri, 1] - world[tri, 0], world[tri, 2] - world[tri, 0])
-        face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), TINY)
-        length = np.linalg.norm(normals, axis=1, keepdims=True)
-        normals = np.where(length > 1e-12, normals / np.maximum(length, TINY), face)
-        geo = face * np.where(np.einsum("ij,ij->i", face, normals, optimize=True) < 0, -1.0, 1.0)[:, None]
-        size = texels.texel_world_size(uv_page, world)[tri]
-        points, pulled = texels.reach_from_inside(tracer, points, inner, geo)
-        points, valid, moved, clear = texels.fix_leaks(tracer, points, normals, geo, size, rng)
+        placed = texels.place_texels(uv_page, world, corner_normals, width, height)
+        cover, normals, geo = placed.cover, placed.normals, placed.geo
+        size = texels.texel_world_size(uv_page, world)[cover.triangle]
+        points, pulled = texels.reach_from_inside(tracer, placed.points, placed.inner, geo)
+        points, valid, moved, clear = texels.fix_leaks(tracer, points, normals, geo, size, run.rng)
         # Direct light averages over a texel's footprint (as Cycles' bake does) where no
         # surface crosses it; a texel at a wall's foot keeps its one leak-free point.
         all_footprints.append(texels.texel_footprint(uv_page, world, cover).pinned(clear & ~pulled).take(valid))
         leak_moved += int(moved.sum())
         leak_buried += int((~valid).sum())
-        pages_texels.append((page, width, height, cover, valid, uv_page, members))
+        pages_texels.append((page, width, height, cover, valid, uv_page, page_members_))
         all_points.append(points[valid])
         all_normals.append(normals[valid])
         all_geo.append(geo[valid])
-        check_cancel()
-    points = np.concatenate(all_points)
-    normals = np.concatenate(all_normals)
-    geo = np.concatenate(all_geo)
-    footprints = texels.Footprint.concatenate(all_footprints)
+        run.check_cancel()
+    return BakeTexels(page_sizes, pages_texels, np.concatenate(all_points), np.concatenate(all_normals), np.concatenate(all_geo),
+                      texels.Footprint.concatenate(all_footprints), leak_moved, leak_buried)
 
-    phases.begin("direct")
-    emitters = None
-    if emissive_tris:
-        # Each emissive triangle's primitive id in the tracer (casters' usable triangles in order).
-        prim_base = prim_offsets(casters, usable)
-        ids = [prim_base[id(m)] + np.cumsum(usable[id(m)])[e] - 1 if id(m) in prim_base
-               else np.full(int(e.sum()), -1) for m, e in emissive_tris]
-        emitters = direct.EmitterSet(
-            np.concatenate([m.positions[m.triangles[e]] for m, e in emissive_tris]),
-            np.concatenate([m.emission[e] for m, e in emissive_tris]),
-            np.concatenate(ids), traced=all(id(m) in prim_base for m, _ in emissive_tris))
+
+def emitter_set(scene: BakeScene):
+    """The emissive triangles as one direct.EmitterSet, or None without any."""
+    if not scene.emissive:
+        return None
+    # Each emissive triangle's primitive id in the tracer (casters' usable triangles in order).
+    prim_base = prim_offsets(scene.casters, scene.usable)
+    usable = scene.usable
+    ids = [prim_base[id(m)] + np.cumsum(usable[id(m)])[e] - 1 if id(m) in prim_base
+           else np.full(int(e.sum()), -1) for m, e in scene.emissive]
+    return direct.EmitterSet(
+        np.concatenate([m.positions[m.triangles[e]] for m, e in scene.emissive]),
+        np.concatenate([m.emission[e] for m, e in scene.emissive]),
+        np.concatenate(ids), traced=all(id(m) in prim_base for m, _ in scene.emissive))
+
+
+def sun_shadow_maps(settings: BakeSettings, scene: BakeScene, found: BakeTexels, sun_methods: dict) -> dict:
+    """{id(sun): (V,) visibility} of the suns that ``sun_methods`` shadows by a map."""
+    maps = {}
+    for sun in [l for l in scene.lights if sun_methods.get(id(l), "rays") != "rays"]:
+        visibility, _, _ = shadowmap.sun_visibility(
+            scene.tracer, -np.asarray(sun.direction), found.points, found.normals, sun_methods[id(sun)],
+            settings.shadow_map_size, settings.shadow_precision, settings.cascades,
+            settings.focus, settings.view_dir)
+        maps[id(sun)] = visibility
+    return maps
+
+
+class LookupMaker:
+    """Lightmap lookups of the bake's texels (``lightmap_lookup``), made only if gather hits read
+    them: lookup(indirect=None, direct=True) holds the direct light (unless ``direct`` is False)
+    and then ``indirect`` (V, 3) as fields.  Every lookup keeps the triangles' places of the first."""
+
+    def __init__(self, scene: BakeScene, found: BakeTexels, direct_light: np.ndarray):
+        self.scene, self.found, self.direct_light = scene, found, direct_light
+        self.first = None
+
+    def __call__(self, indirect=None, direct=True) -> LightmapLookup:
+        values = [self.direct_light] if direct else []
+        values += [] if indirect is None else [indirect]
+        made = lightmap_lookup(self.scene, self.found.pages, np.concatenate(values, axis=1), like=self.first)
+        if self.first is None:
+            self.first = made
+        return made
+
+
+def direct_pass(run: BakeRun, scene: BakeScene, found: BakeTexels) -> DirectPass:
+    """The lights' and the emitters' direct light at the texels (kernels.direct), suns shadowed
+    by rays or by a shadow map (``sun_shadow_method``)."""
+    settings, phases = run.settings, run.phases
+    emitters = emitter_set(scene)
+    sun_methods = {id(sun): sun_shadow_method(settings, sun, len(found.points))
+                   for sun in scene.lights if sun.kind == "SUN" and sun.casts_shadows}
     sun_maps = {}
-    sun_methods = {id(sun): sun_shadow_method(settings, sun, len(points))
-                   for sun in active_lights if sun.kind == "SUN" and sun.casts_shadows}
-    map_suns = [l for l in active_lights if sun_methods.get(id(l), "rays") != "rays"]
-    if map_suns:
+    if any(method != "rays" for method in sun_methods.values()):
         phases.begin("shadow map")
-        for sun in map_suns:
-            visibility, _, _ = shadowmap.sun_visibility(
-                tracer, -np.asarray(sun.direction), points, normals, sun_methods[id(sun)],
-                settings.shadow_map_size, settings.shadow_precision, settings.cascades,
-                settings.focus, settings.view_dir)
-            sun_maps[id(sun)] = visibility
-        check_cancel()
+        sun_maps = sun_shadow_maps(settings, scene, found, sun_methods)
+        run.check_cancel()
         phases.begin("direct")
-    rays_before = tracer.ray_count
+    rays_before = scene.tracer.ray_count
     t0 = time.perf_counter()
-    light = direct.direct_light(tracer, points, normals, geo, active_lights, emitters, settings, rng,
-                                progress=phases.report, cancelled=cancelled, sun_visibility=sun_maps,
-                                footprint=footprints)
-    direct_seconds = time.perf_counter() - t0
+    light = direct.direct_light(scene.tracer, found.points, found.normals, found.geo, scene.lights, emitters,
+                                settings, run.rng, progress=phases.report, cancelled=run.cancelled,
+                                sun_visibility=sun_maps, footprint=found.footprints)
+    seconds = time.perf_counter() - t0
     if light is None:
         raise Cancelled()
-    direct_rays = tracer.ray_count - rays_before
-    indirect_stats = None
-    if settings.bounces > 0:
-        phases.begin("indirect")
+    return DirectPass(light, emitters, sun_methods, scene.tracer.ray_count - rays_before, seconds)
 
-        built = []  # the first lookup, whose triangles' places the others keep
 
-        def lookup(indirect=None, direct=True, direct_light=light):  # built only if the gather hits read it
-            values = [direct_light] if direct else []
-            values += [] if indirect is None else [indirect]
-            made = lightmap_lookup(tracer, casters, targets, usable, pages_texels, np.concatenate(values, axis=1),
-                                   like=built[0] if built else None)
-            if not built:
-                built.append(made)
-            return made
+def indirect_pass(run: BakeRun, scene: BakeScene, found: BakeTexels, lit: DirectPass, albedo_pages=None):
+    """The texels' indirect light (V, 3) E / pi and the indirect pass's stats (kernels.indirect)."""
+    settings, sky = run.settings, scene.sky
+    lookup = LookupMaker(scene, found, lit.light)
+    albedo = np.concatenate([m.albedo[scene.usable[id(m)]] for m in scene.casters]).astype(np.float32)
+    sky_photons = None
+    if sky is not None and not sky.prt and settings.bounces >= 2:  # the sky's bounces 2..N
+        sky_photons = skylight.SkyPhotonSource(sky, cache_dir=run.cache_dir)
+    out = indirect.indirect_light(scene.tracer, found.points, found.normals, found.geo, scene.lights, lit.emitters,
+                                  albedo,
+                                  dict(preset=settings.indirect, bounces=settings.bounces,
+                                       photons=settings.photons, cut_threshold=settings.cut_threshold,
+                                       clusters=settings.clusters, texels_per_cluster=settings.texels_per_cluster,
+                                       gather_rays=settings.gather_rays,
+                                       bounce_source=settings.bounce_source), run.rng,
+                                  progress=run.phases.report, cancelled=run.cancelled, sky=sky_photons,
+                                  lightmap_lookup=lookup,
+                                  albedo_lookup=albedo_lookup(albedo_pages, found.pages, lookup))
+    if out is None:
+        raise Cancelled()
+    return out
 
-        albedo = np.concatenate([m.albedo[usable[id(m)]] for m in casters]).astype(np.float32)
-        sky_photons = None
-        if sky is not None and not sky.prt and settings.bounces >= 2:  # the sky's bounces 2..N
-            sky_photons = skylight.SkyPhotonSource(sky, cache_dir=cache_dir)
-        out = indirect.indirect_light(tracer, points, normals, geo, active_lights, emitters, albedo,
-                                      dict(preset=settings.indirect, bounces=settings.bounces,
-                                           photons=settings.photons, cut_threshold=settings.cut_threshold,
-                                           clusters=settings.clusters, texels_per_cluster=settings.texels_per_cluster,
-                                           gather_rays=settings.gather_rays,
-                                           bounce_source=settings.bounce_source), rng,
-                                      progress=phases.report, cancelled=cancelled, sky=sky_photons,
-                                      lightmap_lookup=lookup,
-                                      albedo_lookup=albedo_lookup(albedo_pages, pages_texels, lookup))
-        if out is None:
-            raise Cancelled()
-        extra, indirect_stats = out
-        light = light + extra
 
-    transfer = None
-    if sky is not None:
-        phases.begin("sky")
-        reflect = None
-        if sky.interreflection or settings.bounces > 0:  # sky light feeds the bounce
-            reflect = {"albedo_per_triangle": np.concatenate([m.albedo[usable[id(m)]] for m in casters])}
-        sky_light, transfer = skylight.static_sky_light(
-            tracer, points, normals, geo, sky, rays=settings.sky_rays, rng=rng, interreflection=reflect,
-            cache_dir=cache_dir, traced=not sky.prt)
-        if not sky.prt:
-            light = light + sky_light
-        check_cancel()
+def sky_pass(run: BakeRun, scene: BakeScene, found: BakeTexels):
+    """The sky's light at the texels (V, 3) E / pi and its SH transfer (skylight.static_sky_light)."""
+    settings, sky = run.settings, scene.sky
+    reflect = None
+    if sky.interreflection or settings.bounces > 0:  # sky light feeds the bounce
+        reflect = {"albedo_per_triangle": np.concatenate([m.albedo[scene.usable[id(m)]] for m in scene.casters])}
+    return skylight.static_sky_light(
+        scene.tracer, found.points, found.normals, found.geo, sky, rays=settings.sky_rays, rng=run.rng,
+        interreflection=reflect, cache_dir=run.cache_dir, traced=not sky.prt)
 
-    phases.begin("post")
+
+def finish_pages(scene: BakeScene, found: BakeTexels, light, transfer, settings: BakeSettings):
+    """Dilated, seam-stitched pages of ``light`` (V, 3) and, with a sky ``transfer`` (V, ...), its
+    pages: (pages, coverages, transfer_pages (None where the sky reaches no texel), the names of
+    the objects the sky reaches)."""
+    targets, usable = scene.targets, scene.usable
     pages, coverages, transfer_pages = [], [], []
     sky_reached: set = set()
     offset = 0
     flat_t = None if transfer is None else transfer.reshape(len(transfer), -1)
-    transfer_images = None if transfer is None else page_images(pages_texels, flat_t)
+    transfer_images = None if transfer is None else page_images(found.pages, flat_t)
     for (page, width, height, cover, valid, uv_page, members), (image, mask) in zip(
-            pages_texels, page_images(pages_texels, light)):
+            found.pages, page_images(found.pages, light)):
         count = int(valid.sum())
         offset += count
         filled, _ = post.dilate(image, mask, max(settings.padding, 1) + 2)
@@ -523,40 +601,91 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
             t_image, _ = post.dilate(t_image, mask, max(settings.padding, 1) + 2)
             t_image = post.stitch_seams(t_image, seam_a, seam_b, nonnegative=False)
             transfer_pages.append(t_image.reshape((height, width) + transfer.shape[1:]))
+    return pages, coverages, transfer_pages, sky_reached
+
+
+def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,
+         layout_pages, progress=None, cancelled=None, sky=None, cache_dir: str | None = None,
+         albedo_pages=None) -> BakeResult:
+    """Bake direct light into lightmap pages.
+
+    Each baked mesh carries ``lightmap_uv`` in [0, 1] of its ``page``;
+    layout_pages: (width, height) per page, from ``layout``.
+    sky: a kernels.skylight.SkySpec or None.  Its light is added to the texels
+    at its time of day, or, with ``sky.prt``, kept as per-texel SH transfer
+    pages (BakeResult.transfer_pages) so the add-on can relight it.
+    Raises BakeError on bad input, Cancelled on cancel.
+    """
+    validate_settings(settings)
+    warnings: list[str] = []
+    run = BakeRun(settings, np.random.default_rng(settings.seed), Phases(progress), cancelled, cache_dir)
+    phases = run.phases
+    phases.begin("snapshot checks")
+    scene = bake_scene(meshes, lights, sky, warnings)
+    phases.begin("ray scene")
+    scene.tracer = ray_scene(scene)
+    run.check_cancel()
+    phases.begin("pages")
+    page_sizes = [tuple(p) for p in layout_pages]
+    members = page_members(scene.targets, page_sizes)
+    phases.begin("texels")
+    found = page_texels(run, scene, members, page_sizes)
+    phases.begin("direct")
+    lit = direct_pass(run, scene, found)
+    light, indirect_stats, transfer = lit.light, None, None
+    if settings.bounces > 0:
+        phases.begin("indirect")
+        extra, indirect_stats = indirect_pass(run, scene, found, lit, albedo_pages)
+        light = light + extra
+    if sky is not None:
+        phases.begin("sky")
+        sky_light, transfer = sky_pass(run, scene, found)
+        if not sky.prt:
+            light = light + sky_light
+        run.check_cancel()
+    phases.begin("post")
+    pages, coverages, transfer_pages, sky_reached = finish_pages(scene, found, light, transfer, settings)
     phases.end()
 
-    texel_count = int(sum(c.sum() for c in coverages))
-    phase_seconds = dict(phases.seconds)
+    stats = bake_stats(run, scene, found, lit, indirect_stats, int(sum(c.sum() for c in coverages)))
+    if transfer is not None:
+        stats["sky_unreached_objects"] = [m.name for m in scene.targets if m.name not in sky_reached]
+        if not sky_reached:
+            warnings.append("the sky reaches none of the baked objects: no sky transfer pages")
+    result = BakeResult(pages, coverages, stats, warnings)
+    result.transfer_pages = transfer_pages if transfer is not None else None
+    return result
+
+
+def bake_stats(run: BakeRun, scene: BakeScene, found: BakeTexels, lit: DirectPass, indirect_stats,
+               texel_count: int) -> dict:
+    """The bake's stats: seconds per phase (the indirect pass's in the 2009 talk's phases) and counts."""
+    phase_seconds = dict(run.phases.seconds)
+    tracer, emitters, sun_methods = scene.tracer, lit.emitters, lit.sun_methods
     if indirect_stats is not None:
         # The 2009 talk's table: kd-tree, photon tracing, direct, illumination cut, ...
         phase_seconds.pop("indirect", None)
         phase_seconds.update(indirect_stats.get("phase_seconds", {}))
     stats = {
         "phase_seconds": phase_seconds,
-        "rays": {"total": tracer.ray_count, "direct": direct_rays,
-                 "direct_rays_per_second": direct_rays / max(direct_seconds, 1e-9)},
+        "rays": {"total": tracer.ray_count, "direct": lit.rays,
+                 "direct_rays_per_second": lit.rays / max(lit.seconds, 1e-9)},
         "texels": texel_count,
-        "pages": [list(s) for s in page_sizes],
-        "objects": len(targets),
-        "triangles": int(sum(len(m.triangles) for m in meshes)),
-        "lights": len(active_lights),
+        "pages": [list(s) for s in found.sizes],
+        "objects": len(scene.targets),
+        "triangles": int(sum(len(m.triangles) for m in scene.meshes)),
+        "lights": len(scene.lights),
         "emissive_triangles": 0 if emitters is None else len(emitters),
-        "leak_fixed_texels": leak_moved,
-        "buried_texels": leak_buried,
+        "leak_fixed_texels": found.leak_moved,
+        "buried_texels": found.buried,
         "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "threads": tracer.threads,
-        "bounces": settings.bounces,
-        "sun_shadows": {l.name: sun_methods[id(l)] for l in active_lights if id(l) in sun_methods},
+        "bounces": run.settings.bounces,
+        "sun_shadows": {l.name: sun_methods[id(l)] for l in scene.lights if id(l) in sun_methods},
     }
     if indirect_stats is not None:
         stats["indirect"] = {k: v for k, v in indirect_stats.items() if k != "phase_seconds"}
-    if transfer is not None:
-        stats["sky_unreached_objects"] = [m.name for m in targets if m.name not in sky_reached]
-        if not sky_reached:
-            warnings.append("the sky reaches none of the baked objects: no sky transfer pages")
-    result = BakeResult(pages, coverages, stats, warnings)
-    result.transfer_pages = transfer_pages if transfer is not None else None
-    return result
+    return stats
 
 
 @dataclass

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .numerics import TINY
+
 CANDIDATES_PER_CHUNK = 1 << 20
 # Side of the square, in texels, that a texel's light samples spread over.  Cycles' bake
 # jitters by its pixel differentials, which Blender sets to half a texel (bake.cc,
@@ -200,6 +202,45 @@ def covered_centroids(uv_px: np.ndarray, cover: Coverage) -> np.ndarray:
     found = count > 0
     bary[border[found]] = total[found] / count[found, None]
     return bary
+
+
+@dataclass
+class PlacedTexels:
+    """Where a page's covered texels sit on their triangles, before leaks are fixed.
+
+    cover: the page's Coverage.  points: (N, 3) float64 world, metres, the barycentric point of
+    each texel's sample.  inner: (N, 3) float64, the centroid of the texel's covered part (inside
+    its triangle).  normals: (N, 3) float64 unit shading normals (interpolated corner normals;
+    the face normal where they cancel).  geo: (N, 3) float64 unit face normals turned to the
+    shading normal's side.
+    """
+
+    cover: Coverage
+    points: np.ndarray
+    inner: np.ndarray
+    normals: np.ndarray
+    geo: np.ndarray
+
+
+def place_texels(uv_px: np.ndarray, world: np.ndarray, corner_normals: np.ndarray, width: int,
+                 height: int) -> PlacedTexels:
+    """Rasterise a page's triangles and interpolate each covered texel's point and normals.
+
+    uv_px: (T, 3, 2) corners in texel units.  world: (T, 3, 3) float64 corners, metres.
+    corner_normals: (T, 3, 3) float64 split normals per corner.
+    """
+    cover = rasterize(uv_px, width, height)
+    b = cover.bary.astype(np.float64)
+    tri = cover.triangle
+    points = np.einsum("nk,nkc->nc", b, world[tri], optimize=True)
+    inner = np.einsum("nk,nkc->nc", covered_centroids(uv_px, cover), world[tri], optimize=True)
+    normals = np.einsum("nk,nkc->nc", b, corner_normals[tri], optimize=True)
+    face = np.cross(world[tri, 1] - world[tri, 0], world[tri, 2] - world[tri, 0])
+    face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), TINY)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.where(length > 1e-12, normals / np.maximum(length, TINY), face)
+    geo = face * np.where(np.einsum("ij,ij->i", face, normals, optimize=True) < 0, -1.0, 1.0)[:, None]
+    return PlacedTexels(cover, points, inner, normals, geo)
 
 
 def reach_from_inside(tracer, points, inner, normals):
