@@ -14,6 +14,7 @@ of it that is not shadowed.
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -176,15 +177,17 @@ def unshadowed(light, points: np.ndarray, normals: np.ndarray, slack, samples: i
     return value
 
 
-def _shadowed_fraction(f: np.ndarray, seen: np.ndarray, spread: bool):
+def _shadowed_fraction(f: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """sum(f V) / sum(f) over samples, (m, C) from unshadowed contributions f (S, m, C) and
-    visibility ``seen`` (S, m) (1 where no sample had a contribution: nothing to say
-    otherwise); with ``spread`` also its relative standard error (delta method), (m,)."""
+    visibility ``seen`` (S, m) (1 where no sample had a contribution: nothing to say otherwise)."""
     total = f.sum(axis=0)
     lit = (f * seen[..., None]).sum(axis=0)
-    fraction = np.where(total > 0, lit / np.maximum(total, TINY), 1.0)
-    if not spread:
-        return fraction
+    return np.where(total > 0, lit / np.maximum(total, TINY), 1.0)
+
+
+def _shadowed_fraction_and_error(f: np.ndarray, seen: np.ndarray):
+    """``_shadowed_fraction`` (m, C) and its relative standard error (delta method), (m,)."""
+    fraction = _shadowed_fraction(f, seen)
     samples = len(f)
     scalar_f, ratio = f.sum(axis=2), fraction.mean(axis=1)
     residual = scalar_f * (seen - ratio[None])
@@ -371,7 +374,6 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
     n = len(points)
     result = np.zeros((n, 3), np.float32)
     sun_visibility = sun_visibility or {}
-    spread = footprint is not None
     jobs = [(light, 1 if id(light) in sun_visibility else light_sample_count(light, settings)) for light in lights]
     if emitters is not None and len(emitters):
         jobs.append((emitters, max(1, settings.emissive_samples)))
@@ -382,132 +384,220 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
     chunk = int(np.clip(RAYS_PER_BATCH // most, 256, TEXELS_PER_CHUNK))
     starts = list(range(0, n, chunk))
     seeds = rng.integers(0, 2**63 - 1, size=len(starts))
+    work = DirectWork(tracer, points, normals, geometric_normals, jobs, emitters, sun_visibility, footprint,
+                      pick_lights)
     total_work = sum(s for _, s in jobs) * n
     done = [0]
     lock = threading.Lock()
     stop = [False]
 
-    def work(k):
+    def run(k):
         if stop[0] or (cancelled is not None and cancelled()):
             stop[0] = True
             return
-        sl = slice(starts[k], min(starts[k] + chunk, n))
-        local_rng = np.random.default_rng(seeds[k])
-        p = np.asarray(points[sl], np.float64)
-        nrm = np.asarray(normals[sl], np.float64)
-        lift = tracer.offset(p)[:, None].astype(np.float64)
-        origin = p + geometric_normals[sl] * lift
-        m = len(p)
-        origin32 = origin.astype(np.float32)
-        nrm32 = nrm.astype(np.float32)
-        total = np.zeros((m, 3), np.float64)
-        slack = None
-        if spread:
-            step = footprint.step[sl].astype(np.float64)
-            slack = 0.5 * (np.linalg.norm(step[:, 0], axis=1) + np.linalg.norm(step[:, 1], axis=1))
-            slack += np.linalg.norm(footprint.shift[sl], axis=1)
-        def positions(index, count, samples, rotation=None, first=0):
-            """Sample positions of the chunk's `count` texels `index` (local), or their sample
-            points alone for a hard light or without footprints: samples first..samples - 1 of
-            the footprint sequence, Cranley-Patterson rotated per texel by ``rotation``
-            (count, 2) (drawn here if None)."""
-            points = origin32[index]
-            if not (spread and samples > 1):
-                return points
-            if rotation is None:
-                rotation = local_rng.random((count, 2), np.float32)
-            at_steps = (np.arange(first, samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(
-                FOOTPRINT_SEQUENCE, np.float32)
-            v = np.mod(rotation[None] + at_steps[:, None, :], np.float32(1.0))
-            return footprint.sample(np.arange(sl.start, sl.stop)[index], points, v)
-
-        chance = None
-        if pick_lights is not None:
-            picked = [light for light, samples in jobs
-                      if light is not emitters and id(light) not in sun_visibility and samples < ADAPTIVE_FROM]
-            if len(picked) > pick_lights:
-                share = np.stack([_light_share(light, origin, nrm) for light in picked])
-                share /= np.maximum(share.sum(axis=0), TINY)
-                chance = {id(light): np.clip(pick_lights * share[j], PICK_FLOOR, 1.0)
-                          for j, light in enumerate(picked)}
-        for light, samples in jobs:
-            if id(light) in sun_visibility:
-                to_sun = -np.asarray(light.direction, np.float64)
-                cos_r = np.clip(nrm @ to_sun, 0, None) * sun_visibility[id(light)][sl]
-                total += cos_r[:, None] * np.asarray(light.power, np.float64)[None]
-                continue
-            weight = None  # 1 / the chance a picked light is traced at each point
-            if light is emitters:
-                index = slice(None)
-            else:
-                # Only texels the light can reach are sampled: the rest would be all inactive rays.
-                reach = may_reach(light, origin, nrm, slack)
-                if chance is not None and id(light) in chance:
-                    p_light = chance[id(light)]
-                    reach &= local_rng.random(m) < p_light
-                    weight = 1.0 / p_light
-                reach = np.nonzero(reach)[0]
-                if not len(reach):
-                    continue
-                index = slice(None) if len(reach) == m else reach
-            count = m if isinstance(index, slice) else len(index)
-            rotation = local_rng.random((count, 2), np.float32)
-            # (S, count, 2): the R2 sequence, Cranley-Patterson rotated per texel.
-            steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
-            u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
-            local = np.arange(m)[index]
-            pick = None
-            if light is emitters:
-                # Which emissive triangle each sample takes: a van der Corput sequence, rotated
-                # per texel, so the adaptive rays' first share picks the triangles in proportion.
-                pick = (np.mod(local_rng.random(count, np.float32)[None] + radical_inverse(samples)[:, None], 1.0)
-                        .astype(np.float32))
-                if len(emitters) <= RANKED_TRIANGLES:  # the k-th sample on a triangle takes R2's point k
-                    chosen = emitters.triangle(pick)[..., None]
-                    seen = np.cumsum(chosen == np.arange(len(emitters)), axis=0, dtype=np.int32)
-                    rank = np.take_along_axis(seen, chosen, axis=2).astype(np.float32) - np.float32(0.5)
-                    u = np.mod(rotation[None] + rank * np.asarray(R2, np.float32), np.float32(1.0))
-            analytic = unshadowed(light, p[local], nrm[local], None if slack is None else slack[local], samples)
-
-            def batch(at, rows, first, stop, spread_=False, light_=light, u_=u, pick_=pick, local_=local,
-                      analytic_=analytic):
-                """Samples first..stop - 1 of this light at its texels ``rows`` (None: all) from ``at``."""
-                rows = slice(None) if rows is None else rows
-                exact = None if analytic_ is None else analytic_[rows]
-                if light_ is emitters:
-                    return _emitter_batch(tracer, at, nrm32[local_[rows]], emitters, u_[first:stop, rows],
-                                          pick_[first:stop, rows], spread=spread_, analytic=exact)
-                return _light_batch(tracer, at, nrm32[local_[rows]], light_, u_[first:stop, rows], spread=spread_,
-                                    analytic=exact)
-
-            if samples >= ADAPTIVE_FROM:
-                # A first share of the samples; the rest only where its mean is not yet
-                # within ADAPTIVE_ERROR (penumbrae, large lights near the texel), the same
-                # sequence as all samples at once would take.
-                first = samples // ADAPTIVE_SHARE
-                turn = local_rng.random((count, 2), np.float32)
-                value, error = batch(positions(local, count, first, turn), None, 0, first, spread_=True)
-                more = np.flatnonzero(error > ADAPTIVE_ERROR)
-                if len(more):
-                    at = positions(local[more], len(more), samples, turn[more], first)
-                    rest = batch(at, more, first, samples)
-                    value[more] = (first * value[more] + (samples - first) * rest) / samples
-                total[local] += value
-                continue
-            value = batch(positions(index, count, samples), None, 0, samples)
-            if weight is not None:
-                value = value * weight[local][:, None]
-            total[local] += value
-        result[sl] = (total * INV_PI).astype(np.float32)
+        rows = slice(starts[k], min(starts[k] + chunk, n))
+        result[rows] = work.chunk(rows, np.random.default_rng(seeds[k]))
         with lock:
-            done[0] += m * sum(s for _, s in jobs)
+            done[0] += (rows.stop - rows.start) * sum(s for _, s in jobs)
             if progress is not None:
                 progress(done[0] / total_work)
 
-    run_chunks(work, len(starts), getattr(tracer, "threads", 1))
+    run_chunks(run, len(starts), getattr(tracer, "threads", 1))
     if stop[0]:
         return None
     return result
+
+
+@dataclass
+class ChunkPoints:
+    """One chunk of direct_light's texels: rows (a slice of them), points p and normals nrm
+    (m, 3) float64, ray origins lifted off the surface (float64 and float32), float32 normals,
+    and slack (m,) metres, how far the texels' footprints reach from their points (or None)."""
+
+    rows: slice
+    p: np.ndarray
+    nrm: np.ndarray
+    origin: np.ndarray
+    origin32: np.ndarray
+    nrm32: np.ndarray
+    slack: np.ndarray | None
+
+    def __len__(self):
+        return len(self.p)
+
+
+@dataclass
+class DirectWork:
+    """What one direct_light call lights, as its chunks read it: the tracer, the texels
+    (points, normals, geometric_normals, footprint), jobs [(light or the emitters, samples per
+    texel)], suns' shadow-map visibility and pick_lights (direct_light's arguments)."""
+
+    tracer: object
+    points: np.ndarray
+    normals: np.ndarray
+    geometric_normals: np.ndarray
+    jobs: list
+    emitters: EmitterSet | None
+    sun_visibility: dict
+    footprint: object
+    pick_lights: float | None
+
+    def chunk(self, rows: slice, rng) -> np.ndarray:
+        """E / pi (m, 3) float32 at the texels ``rows``; rng: the chunk's own random stream."""
+        at = self.chunk_points(rows)
+        total = np.zeros((len(at), 3), np.float64)
+        chance = self.pick_chances(at)
+        for light, samples in self.jobs:
+            if id(light) in self.sun_visibility:
+                to_sun = -np.asarray(light.direction, np.float64)
+                cos_r = np.clip(at.nrm @ to_sun, 0, None) * self.sun_visibility[id(light)][rows]
+                total += cos_r[:, None] * np.asarray(light.power, np.float64)[None]
+                continue
+            self.add_light(total, at, rng, light, samples, chance)
+        return (total * INV_PI).astype(np.float32)
+
+    def chunk_points(self, rows: slice) -> ChunkPoints:
+        p = np.asarray(self.points[rows], np.float64)
+        nrm = np.asarray(self.normals[rows], np.float64)
+        lift = self.tracer.offset(p)[:, None].astype(np.float64)
+        origin = p + self.geometric_normals[rows] * lift
+        slack = None
+        if self.footprint is not None:
+            step = self.footprint.step[rows].astype(np.float64)
+            slack = 0.5 * (np.linalg.norm(step[:, 0], axis=1) + np.linalg.norm(step[:, 1], axis=1))
+            slack += np.linalg.norm(self.footprint.shift[rows], axis=1)
+        return ChunkPoints(rows, p, nrm, origin, origin.astype(np.float32), nrm.astype(np.float32), slack)
+
+    def pick_chances(self, at: ChunkPoints):
+        """{id(light): (m,) chance it is traced at each point} with pick_lights, else None."""
+        if self.pick_lights is None:
+            return None
+        picked = [light for light, samples in self.jobs
+                  if light is not self.emitters and id(light) not in self.sun_visibility and samples < ADAPTIVE_FROM]
+        if len(picked) <= self.pick_lights:
+            return None
+        share = np.stack([_light_share(light, at.origin, at.nrm) for light in picked])
+        share /= np.maximum(share.sum(axis=0), TINY)
+        return {id(light): np.clip(self.pick_lights * share[j], PICK_FLOOR, 1.0) for j, light in enumerate(picked)}
+
+    def positions(self, at: ChunkPoints, rng, index, count, samples, rotation=None, first=0):
+        """Sample positions of the chunk's ``count`` texels ``index`` (local), or their sample
+        points alone for a hard light or without footprints: samples first..samples - 1 of
+        the footprint sequence, Cranley-Patterson rotated per texel by ``rotation``
+        (count, 2) (drawn here if None)."""
+        points = at.origin32[index]
+        if not (self.footprint is not None and samples > 1):
+            return points
+        if rotation is None:
+            rotation = rng.random((count, 2), np.float32)
+        at_steps = (np.arange(first, samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(
+            FOOTPRINT_SEQUENCE, np.float32)
+        v = np.mod(rotation[None] + at_steps[:, None, :], np.float32(1.0))
+        return self.footprint.sample(np.arange(at.rows.start, at.rows.stop)[index], points, v)
+
+    def reached(self, at: ChunkPoints, rng, light, chance):
+        """The texels a light samples: (index, weight), index a slice or local rows, weight
+        1 / the chance a picked light is traced at each texel (None: not picked); None where
+        the light reaches no texel (its rays would all be inactive)."""
+        if light is self.emitters:
+            return slice(None), None
+        weight = None
+        reach = may_reach(light, at.origin, at.nrm, at.slack)
+        if chance is not None and id(light) in chance:
+            p_light = chance[id(light)]
+            reach &= rng.random(len(at)) < p_light
+            weight = 1.0 / p_light
+        reach = np.nonzero(reach)[0]
+        if not len(reach):
+            return None
+        return (slice(None) if len(reach) == len(at) else reach), weight
+
+    def sample_sequence(self, rng, light, count, samples):
+        """(u (S, count, 2), pick (S, count) or None): the R2 sequence, Cranley-Patterson rotated
+        per texel, and for the emitters which triangle each sample takes."""
+        rotation = rng.random((count, 2), np.float32)
+        steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
+        u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
+        if light is not self.emitters:
+            return u, None
+        # Which emissive triangle each sample takes: a van der Corput sequence, rotated per
+        # texel, so the adaptive rays' first share picks the triangles in proportion.
+        pick = (np.mod(rng.random(count, np.float32)[None] + radical_inverse(samples)[:, None], 1.0)
+                .astype(np.float32))
+        emitters = self.emitters
+        if len(emitters) <= RANKED_TRIANGLES:  # the k-th sample on a triangle takes R2's point k
+            chosen = emitters.triangle(pick)[..., None]
+            seen = np.cumsum(chosen == np.arange(len(emitters)), axis=0, dtype=np.int32)
+            rank = np.take_along_axis(seen, chosen, axis=2).astype(np.float32) - np.float32(0.5)
+            u = np.mod(rotation[None] + rank * np.asarray(R2, np.float32), np.float32(1.0))
+        return u, pick
+
+    def add_light(self, total, at: ChunkPoints, rng, light, samples, chance):
+        """Add one light's (or the emitters') irradiance at the chunk's texels to ``total`` (m, 3)."""
+        reached = self.reached(at, rng, light, chance)
+        if reached is None:
+            return
+        index, weight = reached
+        count = len(at) if isinstance(index, slice) else len(index)
+        u, pick = self.sample_sequence(rng, light, count, samples)
+        local = np.arange(len(at))[index]
+        analytic = unshadowed(light, at.p[local], at.nrm[local], None if at.slack is None else at.slack[local],
+                              samples)
+        batch = LightBatch(self, at, light, u, pick, local, analytic)
+        if samples >= ADAPTIVE_FROM:
+            total[local] += self.adaptive(batch, rng, count, samples)
+            return
+        value = batch.mean(self.positions(at, rng, index, count, samples), None, 0, samples)
+        if weight is not None:
+            value = value * weight[local][:, None]
+        total[local] += value
+
+    def adaptive(self, batch: LightBatch, rng, count, samples):
+        """A first share of the samples; the rest only where its mean is not yet within
+        ADAPTIVE_ERROR (penumbrae, large lights near the texel), the same sequence as all
+        samples at once would take."""
+        at, local = batch.at, batch.local
+        first = samples // ADAPTIVE_SHARE
+        turn = rng.random((count, 2), np.float32)
+        value, error = batch.mean_and_error(self.positions(at, rng, local, count, first, turn), None, 0, first)
+        more = np.flatnonzero(error > ADAPTIVE_ERROR)
+        if len(more):
+            start = self.positions(at, rng, local[more], len(more), samples, turn[more], first)
+            rest = batch.mean(start, more, first, samples)
+            value[more] = (first * value[more] + (samples - first) * rest) / samples
+        return value
+
+
+@dataclass
+class LightBatch:
+    """One light's (or the emitters') samples at a chunk's texels ``local``: u (S, count, 2),
+    pick (S, count) for the emitters, and the closed-form unshadowed irradiance (or None)."""
+
+    work: DirectWork
+    at: ChunkPoints
+    light: object
+    u: np.ndarray
+    pick: np.ndarray | None
+    local: np.ndarray
+    analytic: np.ndarray | None
+
+    def samples(self, start, rows, first, stop) -> ShadowSamples:
+        """Samples first..stop - 1 at the texels ``rows`` (None: all) from ``start``."""
+        rows = slice(None) if rows is None else rows
+        work, nrm = self.work, self.at.nrm32[self.local[rows]]
+        exact = None if self.analytic is None else self.analytic[rows]
+        if self.light is work.emitters:
+            return _emitter_samples(work.tracer, start, nrm, work.emitters, self.u[first:stop, rows],
+                                    self.pick[first:stop, rows], exact)
+        return _light_samples(work.tracer, start, nrm, self.light, self.u[first:stop, rows], exact)
+
+    def mean(self, start, rows, first, stop) -> np.ndarray:
+        """Mean irradiance (m, 3) W/m^2 over samples first..stop - 1 (``samples``)."""
+        return self.samples(start, rows, first, stop).mean()
+
+    def mean_and_error(self, start, rows, first, stop):
+        """The mean and its relative standard error (m,) over samples first..stop - 1."""
+        return self.samples(start, rows, first, stop).mean_and_error()
 
 
 def _light_share(light: LightSnapshot, origin: np.ndarray, nrm: np.ndarray) -> np.ndarray:
@@ -575,78 +665,132 @@ def _relative_error(per_sample: np.ndarray) -> np.ndarray:
     return np.where(mean > 0, error / np.maximum(mean, TINY), 0.0)
 
 
-def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = False, analytic=None):
-    """Mean irradiance over S samples per texel, (m, 3) W/m^2; with ``spread`` also the
-    relative standard error of that mean, (m,) (0 where every sample gave 0).
+@dataclass
+class ShadowSamples:
+    """S shadow samples per texel of one light: value (S, m) float64 visible contributions, to
+    be scaled by scale (3,) or (1, 3) W/(m^2 sr) (a light), or value (S, m, 3) irradiance (the
+    emitters, scale None).  Where the closed form analytic (m, 3) is finite, the samples'
+    unshadowed contributions unlit (S, m, C) and visibility lit (S, m) give its shadowed
+    fraction instead (Heitz, Hill & McGuire 2018)."""
+
+    value: np.ndarray
+    scale: np.ndarray | None
+    analytic: np.ndarray | None = None
+    unlit: np.ndarray | None = None
+    lit: np.ndarray | None = None
+
+    def _plain_mean(self) -> np.ndarray:
+        mean = self.value.mean(axis=0)
+        return mean if self.scale is None else mean[:, None] * self.scale
+
+    def _exact_rows(self):
+        if self.analytic is None:
+            return None
+        rows = np.flatnonzero(np.isfinite(self.analytic[:, 0]))
+        return rows if len(rows) else None
+
+    def mean(self) -> np.ndarray:
+        """Mean irradiance over the samples, (m, 3) W/m^2."""
+        value = self._plain_mean()
+        rows = self._exact_rows()
+        if rows is not None:
+            value[rows] = self.analytic[rows] * _shadowed_fraction(self.unlit[:, rows], self.lit[:, rows])
+        return value
+
+    def mean_and_error(self):
+        """The mean (m, 3) W/m^2 and its relative standard error (m,) (0 where every sample gave 0)."""
+        mean = self._plain_mean()
+        error = _relative_error(self.value if self.scale is not None else self.value.sum(axis=2))
+        rows = self._exact_rows()
+        if rows is not None:
+            fraction, fraction_error = _shadowed_fraction_and_error(self.unlit[:, rows], self.lit[:, rows])
+            mean[rows], error[rows] = self.analytic[rows] * fraction, fraction_error
+        return mean, error
+
+
+def _light_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) -> ShadowSamples:
+    """S samples per texel of a light's irradiance.
 
     origin: (m, 3) float32, or (S, m, 3) one per sample.  nrm: (m, 3) float32.
     u: (S, m, 2) float32.  analytic: ``unshadowed``'s (m, 3) irradiance or None; where it
     is finite, the samples estimate its shadowed fraction instead.
     """
-    def result(per_sample, scale):  # per_sample (S, m) float64, scale (3,) or (m, 3)
-        value = per_sample.mean(axis=0)[:, None] * scale
-        return (value, _relative_error(per_sample)) if spread else value
-
-    power = np.asarray(light.power, np.float64)
-    f32 = np.float32
     if light.kind == "SUN":
-        to_sun = -np.asarray(light.direction, np.float32)
-        if light.sun_angle > 0:
-            t, b = orthonormal_basis(to_sun[None].astype(np.float64))
-            d = sample_cone(to_sun, f32(np.cos(0.5 * light.sun_angle)), u,
-                            basis=(t[0].astype(f32), b[0].astype(f32)))
-        else:
-            d = np.broadcast_to(to_sun, u.shape[:-1] + (3,))
-        cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
-        lit = _visible(tracer, origin, d, f32(3e38), cos_r > 0, light.casts_shadows)
-        return result(np.where(lit, cos_r, 0).astype(np.float64), power[None])
-
-    o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
+        return _sun_samples(tracer, origin, nrm, light, u)
     if light.kind in ("POINT", "SPOT"):
-        centre = np.asarray(light.position, np.float32)
-        to_light = centre - o
-        dist = np.sqrt(np.einsum("...k,...k->...", to_light, to_light, optimize=True))
-        axis = to_light / np.maximum(dist, f32(1e-30))[..., None]
-        r = f32(light.radius)
-        if r > 0:
-            t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
-            t, b = t.astype(f32).reshape(axis.shape), b.astype(f32).reshape(axis.shape)
-        if r > 0 and light.soft_falloff and light.kind == "POINT":
-            # Cycles' Soft Falloff (intern/cycles/kernel/light/point.h): a Lambertian disk of
-            # radius r facing the shading point, of the sphere's radiance P / (4 pi^2 r^2),
-            # sampled uniformly by area.
-            dx, dy = concentric_disk(u)
-            x = centre + r * (t * dx[..., None] + b * dy[..., None])
-            to_x = x - o
-            t_hit = np.sqrt(np.einsum("smk,smk->sm", to_x, to_x, optimize=True))
-            d = to_x / np.maximum(t_hit, f32(1e-30))[..., None]
-            cos_d = np.einsum("smk,smk->sm", d, np.broadcast_to(axis, d.shape), optimize=True)
-            radiance = power / (4 * np.pi**2 * float(r) ** 2)
-            solid = (np.pi * float(r) ** 2) * np.clip(cos_d, 0, None).astype(np.float64) / np.maximum(
-                t_hit.astype(np.float64) ** 2, TINY)
-        elif r > 0:
-            dist_c = np.maximum(dist, r * f32(1.0001))
-            sin_max = r / dist_c
-            cos_max = np.sqrt(np.clip(1 - sin_max * sin_max, 0, None))
-            d = sample_cone(axis, cos_max, u, basis=(t, b))
-            along = np.einsum("...k,...k->...", d, axis, optimize=True) * dist_c
-            t_hit = along - np.sqrt(np.clip(along * along - dist_c * dist_c + r * r, 0, None))
-            radiance = power / (4 * np.pi**2 * float(r) ** 2)
-            solid = 2 * np.pi * (1 - cos_max.astype(np.float64))  # solid angle, (1 or S, m)
-        else:
-            d = np.broadcast_to(axis, u.shape[:-1] + (3,))
-            t_hit = np.broadcast_to(dist, u.shape[:-1])
-            radiance = power / (4 * np.pi)
-            solid = 1.0 / np.maximum(dist.astype(np.float64) ** 2, TINY)
-        cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
-        factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * solid
-        if light.kind == "SPOT":
-            factor = factor * spot_attenuation(light, -d.reshape(-1, 3)).reshape(factor.shape)
-        lit = _visible(tracer, origin, d, t_hit * f32(1 - 1e-5), factor > 0, light.casts_shadows)
-        value = result(np.broadcast_to(np.where(lit, factor, 0), lit.shape), radiance[None])
-        return _with_fraction(value, analytic, np.broadcast_to(factor, lit.shape)[..., None], lit, spread)
+        return _point_samples(tracer, origin, nrm, light, u, analytic)
+    return _area_samples(tracer, origin, nrm, light, u, analytic)
 
-    # Area light: one-sided, emitting along its direction.
+
+def _sun_samples(tracer, origin, nrm, light: LightSnapshot, u) -> ShadowSamples:
+    """A sun's samples: its direction, or uniform directions in its disc's cone."""
+    f32 = np.float32
+    to_sun = -np.asarray(light.direction, np.float32)
+    if light.sun_angle > 0:
+        t, b = orthonormal_basis(to_sun[None].astype(np.float64))
+        d = sample_cone(to_sun, f32(np.cos(0.5 * light.sun_angle)), u,
+                        basis=(t[0].astype(f32), b[0].astype(f32)))
+    else:
+        d = np.broadcast_to(to_sun, u.shape[:-1] + (3,))
+    cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
+    lit = _visible(tracer, origin, d, f32(3e38), cos_r > 0, light.casts_shadows)
+    return ShadowSamples(np.where(lit, cos_r, 0).astype(np.float64), np.asarray(light.power, np.float64)[None])
+
+
+def _point_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) -> ShadowSamples:
+    """A point or spot light's samples: its centre, its sphere's cone of directions, or (Soft
+    Falloff) its disk facing the point, sampled by area."""
+    f32 = np.float32
+    power = np.asarray(light.power, np.float64)
+    o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
+    centre = np.asarray(light.position, np.float32)
+    to_light = centre - o
+    dist = np.sqrt(np.einsum("...k,...k->...", to_light, to_light, optimize=True))
+    axis = to_light / np.maximum(dist, f32(1e-30))[..., None]
+    r = f32(light.radius)
+    if r > 0:
+        t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
+        t, b = t.astype(f32).reshape(axis.shape), b.astype(f32).reshape(axis.shape)
+    if r > 0 and light.soft_falloff and light.kind == "POINT":
+        # Cycles' Soft Falloff (intern/cycles/kernel/light/point.h): a Lambertian disk of
+        # radius r facing the shading point, of the sphere's radiance P / (4 pi^2 r^2),
+        # sampled uniformly by area.
+        dx, dy = concentric_disk(u)
+        x = centre + r * (t * dx[..., None] + b * dy[..., None])
+        to_x = x - o
+        t_hit = np.sqrt(np.einsum("smk,smk->sm", to_x, to_x, optimize=True))
+        d = to_x / np.maximum(t_hit, f32(1e-30))[..., None]
+        cos_d = np.einsum("smk,smk->sm", d, np.broadcast_to(axis, d.shape), optimize=True)
+        radiance = power / (4 * np.pi**2 * float(r) ** 2)
+        solid = (np.pi * float(r) ** 2) * np.clip(cos_d, 0, None).astype(np.float64) / np.maximum(
+            t_hit.astype(np.float64) ** 2, TINY)
+    elif r > 0:
+        dist_c = np.maximum(dist, r * f32(1.0001))
+        sin_max = r / dist_c
+        cos_max = np.sqrt(np.clip(1 - sin_max * sin_max, 0, None))
+        d = sample_cone(axis, cos_max, u, basis=(t, b))
+        along = np.einsum("...k,...k->...", d, axis, optimize=True) * dist_c
+        t_hit = along - np.sqrt(np.clip(along * along - dist_c * dist_c + r * r, 0, None))
+        radiance = power / (4 * np.pi**2 * float(r) ** 2)
+        solid = 2 * np.pi * (1 - cos_max.astype(np.float64))  # solid angle, (1 or S, m)
+    else:
+        d = np.broadcast_to(axis, u.shape[:-1] + (3,))
+        t_hit = np.broadcast_to(dist, u.shape[:-1])
+        radiance = power / (4 * np.pi)
+        solid = 1.0 / np.maximum(dist.astype(np.float64) ** 2, TINY)
+    cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
+    factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * solid
+    if light.kind == "SPOT":
+        factor = factor * spot_attenuation(light, -d.reshape(-1, 3)).reshape(factor.shape)
+    lit = _visible(tracer, origin, d, t_hit * f32(1 - 1e-5), factor > 0, light.casts_shadows)
+    return ShadowSamples(np.broadcast_to(np.where(lit, factor, 0), lit.shape), radiance[None], analytic,
+                         np.broadcast_to(factor, lit.shape)[..., None], lit)
+
+
+def _area_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) -> ShadowSamples:
+    """An area light's samples, uniform by area: one-sided, emitting along its direction."""
+    f32 = np.float32
+    o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
     x = sample_area_light(light, u)
     to_light = x - o
     dist2 = np.einsum("smk,smk->sm", to_light, to_light, optimize=True)
@@ -658,32 +802,14 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
     lit = _visible(tracer, origin, d, dist * f32(1 - 1e-5), active, light.casts_shadows)
     unlit = np.where(active, cos_r * cos_l / np.maximum(dist2, f32(1e-30)), 0).astype(np.float64)
     unlit = unlit * spread_attenuation(light, np.clip(cos_l, 0, 1).astype(np.float64))
-    value = result(np.where(lit, unlit, 0.0) * light_area(light), area_light_radiance(light)[None])
-    return _with_fraction(value, analytic, unlit[..., None], lit, spread)
+    return ShadowSamples(np.where(lit, unlit, 0.0) * light_area(light), area_light_radiance(light)[None], analytic,
+                         unlit[..., None], lit)
 
 
-def _with_fraction(value, analytic, unlit: np.ndarray, lit: np.ndarray, spread: bool):
-    """``value`` (the mean, or the mean and its error) with the rows where ``analytic`` is
-    finite replaced by analytic x the shadowed fraction of unlit (S, m, C) by lit (S, m)."""
-    if analytic is None:
-        return value
-    rows = np.flatnonzero(np.isfinite(analytic[:, 0]))
-    if not len(rows):
-        return value
-    fraction = _shadowed_fraction(unlit[:, rows], lit[:, rows], spread)
-    if spread:
-        (mean, error), (fraction, fraction_error) = value, fraction
-        mean[rows], error[rows] = analytic[rows] * fraction, fraction_error
-        return mean, error
-    value[rows] = analytic[rows] * fraction
-    return value
+def _emitter_samples(tracer, origin, nrm, emitters: EmitterSet, u, pick, analytic=None) -> ShadowSamples:
+    """S samples per texel of the emissive triangles' irradiance, u (S, m, 2), pick (S, m).
 
-
-def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: bool = False, analytic=None):
-    """Mean irradiance (m, 3) from S samples of the emissive triangles, u (S, m, 2); with
-    ``spread`` also the relative standard error of that mean, (m,), as ``_light_batch``.
-
-    origin: (m, 3), or (S, m, 3) one per sample.  analytic: as ``_light_batch``'s.
+    origin: (m, 3), or (S, m, 3) one per sample.  analytic: as ``_light_samples``'.
 
     Where the irradiance has no closed form here, emitters in the tracer are sampled two
     ways, combined by Veach's power heuristic (Veach & Guibas 1995): points on the emitters
@@ -712,9 +838,7 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: b
         at = origin[:, plain] if origin.ndim == 3 else origin[plain]
         per_sample[:, plain] = (per_sample[:, plain] * _power_weight(p_light, p_cos)[..., None]
                                 + _hemisphere_hits(tracer, at, nrm[plain], emitters, u[:, plain]))
-    total = per_sample.mean(axis=0)
-    value = (total, _relative_error(per_sample.sum(axis=2))) if spread else total
-    return _with_fraction(value, analytic, unlit[..., None] * radiance, lit, spread)
+    return ShadowSamples(per_sample, None, analytic, unlit[..., None] * radiance, lit)
 
 
 def _power_weight(p: np.ndarray, q: np.ndarray) -> np.ndarray:
