@@ -477,103 +477,199 @@ def fallback(tracer, records: Records, points, normals, geometric_normals, rays_
     return value / np.maximum(wsum, TINY)[:, None]
 
 
-def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rng, clusters: int = 1000,
-                     rays: int = 128, accuracy: float = 0.3, levels: int = 2, tolerance: float = 0.15,
-                     budget: float = 4.0, progress=None, cancelled=None, passes: int = 0, earlier_at=None,
-                     on_pass=None):
+@dataclass
+class GatherScene:
+    """Where irradiance_cache gathers: the ray scene and the texels, points (N, 3) world,
+    metres, unit shading normals and unit geometric normals on their side (float64)."""
+
+    tracer: object
+    points: np.ndarray
+    normals: np.ndarray
+    geometric_normals: np.ndarray
+
+    def __post_init__(self):
+        self.points = np.asarray(self.points, np.float64)
+        self.normals = np.asarray(self.normals, np.float64)
+        self.geometric_normals = np.asarray(self.geometric_normals, np.float64)
+
+
+@dataclass
+class ArrivingLight:
+    """The light gather rays bring back.  radiance_at(y, ny, prim) -> (H, 3): the radiance
+    leaving hits y (H, 3) with normals ny on triangles prim towards the ray's origin.
+    earlier_at: None, or a callable of the same arguments returning a reader, a callable
+    () -> (H, 3) of the radiance as it is now, added to radiance_at's.  passes: how many times
+    level 0 is first evaluated on its own, each time handing its texel values (N, 3) to
+    on_pass (which may change what the readers return)."""
+
+    radiance_at: object
+    earlier_at: object = None
+    passes: int = 0
+    on_pass: object = None
+
+
+@dataclass
+class CacheSettings:
+    """irradiance_cache's knobs: level 0's cluster count, rays per cluster centre, Ward's
+    accuracy a, refinement levels after level 0, the tolerance of records' disagreement (in
+    units of their noise) and the budget (all levels gather at most budget x clusters centres)."""
+
+    clusters: int = 1000
+    rays: int = 128
+    accuracy: float = 0.3
+    levels: int = 2
+    tolerance: float = 0.15
+    budget: float = 4.0
+
+
+@dataclass
+class LevelGather:
+    """One level's gather: its centres (texel indices), their gather rays' hits, the fixed
+    part of the light the hits bring, the readers of earlier passes' light (or None) and the
+    records' radii."""
+
+    scene: GatherScene
+    level: int
+    centres: np.ndarray
+    hits: GatherHits
+    fixed: np.ndarray
+    readers: object
+    radius: np.ndarray
+
+    def arriving(self) -> np.ndarray:
+        return self.fixed if self.readers is None else self.fixed + self.hits.read(self.readers)
+
+    def records(self) -> Records:
+        """The level's records of the light arriving now."""
+        result = self.hits.result(self.arriving())
+        c, scene = self.centres, self.scene
+        return Records(scene.points[c], scene.normals[c], scene.geometric_normals[c], result.value, self.radius,
+                       result.noise, np.full(len(c), self.level))
+
+
+class CacheRun:
+    """One irradiance_cache call across its levels: the records so far, their blend at the
+    texels and the stats (Ward 1988's irradiance cache over Wang et al. 2009's clusters)."""
+
+    def __init__(self, scene: GatherScene, light: ArrivingLight, rng, settings: CacheSettings, cancelled=None):
+        self.scene, self.light, self.rng, self.settings, self.cancelled = scene, light, rng, settings, cancelled
+        self.stats = {"clusters": [], "gather rays": [], "visibility rays": 0, "uncovered texels": 0,
+                      "refined texels": [], "records": 0, "seconds": {"interpolation": 0.0}}
+        self.visibility = []  # visibility rays of each fallback
+
+    def stopped(self) -> bool:
+        return self.cancelled is not None and self.cancelled()
+
+    def interpolation(self, clock: float):
+        self.stats["seconds"]["interpolation"] += time.perf_counter() - clock
+
+    def run(self, progress=None):
+        """(values (N, 3) float64, stats), or (None, stats) if cancelled."""
+        scene, settings, stats = self.scene, self.settings, self.stats
+        points, normals, geo = scene.points, scene.normals, scene.geometric_normals
+        n = len(points)
+        if n == 0:
+            return np.zeros((0, 3)), stats
+        tree = KdTree(points, 8, normals=normals)
+        area = max(surface_area(tree), TINY)
+        blend = Blend(scene.tracer, tree, points, normals, geo, settings.accuracy, area / n)
+        records = Records.empty()
+        todo = np.arange(n)
+        spacing = np.sqrt(area / max(settings.clusters, 1))
+        remaining = int(settings.budget * settings.clusters)
+        value = np.zeros((n, 3))
+        covered = np.zeros(n, bool)
+        for level in range(settings.levels + 1):
+            if len(todo) == 0 or remaining <= 0:
+                break
+            if self.stopped():
+                return None, stats
+            gathered = self.gather_level(todo, level, spacing, remaining)
+            remaining -= len(gathered.centres)
+            new = self.blend_level(blend, gathered)
+            if new is None:
+                return None, stats
+            records = records.extend(new)
+            stats["clusters"].append(int(len(gathered.centres)))
+            stats["gather rays"].append(int(gathered.hits.traced))
+            clock = time.perf_counter()
+            value, covered, disagree = blend.result(settings.tolerance)
+            self.interpolation(clock)
+            todo = np.flatnonzero(~covered | disagree)
+            stats["refined texels"].append(int(len(todo)))
+            spacing *= 0.5
+            if progress is not None:
+                progress((level + 1) / (settings.levels + 1))
+        self.fill_uncovered(value, covered, records)
+        self.visibility.append(blend.visibility_rays)
+        stats["visibility rays"] = int(sum(self.visibility))
+        stats["records"] = len(records)
+        return value, stats
+
+    def gather_level(self, todo: np.ndarray, level: int, spacing: float, remaining: int) -> LevelGather:
+        """Cluster this level's texels ``todo`` at its spacing and trace their centres' gather rays."""
+        scene, settings, rng = self.scene, self.settings, self.rng
+        points, normals, geo = scene.points, scene.normals, scene.geometric_normals
+        share = len(todo) / len(points)
+        want = int(np.ceil(settings.clusters * share * 4 ** level))
+        want = max(1, min(want, remaining, len(todo)))
+        centres = todo[cluster_shading_points(points[todo], normals[todo], want, rng,
+                                              alpha=1.0 / max(spacing, TINY))]
+        hits = trace_gather(scene.tracer, points[centres], normals[centres], geo[centres], settings.rays, rng)
+        fixed = hits.radiance(self.light.radiance_at)
+        readers = hits.readers(self.light.earlier_at) if self.light.earlier_at is not None else None
+        radius = np.clip(hits.distance, spacing / (2 * settings.accuracy), 1.5 * spacing / settings.accuracy)
+        return LevelGather(scene, level, centres, hits, fixed, readers, radius)
+
+    def blend_level(self, blend: Blend, gathered: LevelGather):
+        """The level's records, added to the blend; at level 0 after the light's passes (the
+        last pass's records), None if cancelled."""
+        passes = self.light.passes if gathered.level == 0 else 0
+        new = gathered.records()
+        clock = time.perf_counter()
+        pairs = blend.add(new, keep_pairs=gathered.level == 0 and self.light.passes > 0)
+        self.interpolation(clock)
+        scene = self.scene
+        for _ in range(passes):
+            clock = time.perf_counter()
+            early, reached, _ = blend.result(self.settings.tolerance)
+            lost = np.flatnonzero(~reached)
+            if len(lost):
+                early[lost] = fallback(scene.tracer, new, scene.points[lost], scene.normals[lost],
+                                       scene.geometric_normals[lost], self.visibility)
+            self.interpolation(clock)
+            if self.stopped():
+                return None
+            self.light.on_pass(early)
+            new = gathered.records()
+            clock = time.perf_counter()
+            blend.reblend(pairs, new)
+            self.interpolation(clock)
+        return new
+
+    def fill_uncovered(self, value: np.ndarray, covered: np.ndarray, records: Records):
+        """Texels no record reached take the records they see (``fallback``)."""
+        scene = self.scene
+        lost = np.flatnonzero(~covered)
+        self.stats["uncovered texels"] = int(len(lost))
+        if len(lost):
+            clock = time.perf_counter()
+            value[lost] = fallback(scene.tracer, records, scene.points[lost], scene.normals[lost],
+                                   scene.geometric_normals[lost], self.visibility)
+            self.interpolation(clock)
+
+
+def irradiance_cache(scene: GatherScene, light: ArrivingLight, rng, settings: CacheSettings | None = None,
+                     progress=None, cancelled=None):
     """Indirect E / pi at every texel, gathered at clusters and interpolated coarse to fine.
 
-    Level 0 clusters all texels into ``clusters``; each later level halves the cluster
+    Level 0 clusters all texels into ``settings.clusters``; each later level halves the cluster
     spacing over the texels that no record reached or whose records disagree, and gathers
     only there, so converged neighbourhoods cost no rays.  Record radii are clamped to
     [spacing / (2a), 1.5 spacing / a] of their level (Tabellion & Lamorlette 2004 clamp R too):
     each record reaches half its cluster spacing at least and 1.5 spacings at most.
-    ``budget``: all levels together gather at most budget x clusters centres.
-    Light that arrives along a ray is radiance_at + earlier_at: None, or a callable of the same
-    arguments returning a reader, a callable () -> (H, 3) of the radiance as it is now.
-    passes: how many times level 0 is first evaluated on its own, each time handing its texel
-    values (N, 3) to on_pass (which may change what the readers return); level 0's rays,
-    readers and weights are made once for all of them.
-    Returns (values (N, 3) float64, stats dict).
+    Light that arrives along a ray is ``light`` (ArrivingLight); level 0's rays, readers and
+    weights are made once for all of its passes.
+    Returns (values (N, 3) float64, stats dict), or (None, stats) if ``cancelled()`` turns true.
     """
-    points = np.asarray(points, np.float64)
-    normals = np.asarray(normals, np.float64)
-    geo = np.asarray(geometric_normals, np.float64)
-    n = len(points)
-    stats = {"clusters": [], "gather rays": [], "visibility rays": 0, "uncovered texels": 0,
-             "refined texels": [], "records": 0, "seconds": {"interpolation": 0.0}}
-    if n == 0:
-        return np.zeros((0, 3)), stats
-    tree = KdTree(points, 8, normals=normals)
-    area = max(surface_area(tree), TINY)
-    blend = Blend(tracer, tree, points, normals, geo, accuracy, area / n)
-    records = Records.empty()
-    todo = np.arange(n)
-    spacing = np.sqrt(area / max(clusters, 1))
-    remaining = int(budget * clusters)
-    visibility = []
-    value = np.zeros((n, 3))
-    covered = np.zeros(n, bool)
-    for level in range(levels + 1):
-        if len(todo) == 0 or remaining <= 0:
-            break
-        if cancelled is not None and cancelled():
-            return None, stats
-        # Clusters over this level's texels at this level's spacing.
-        share = len(todo) / n
-        want = int(np.ceil(clusters * share * 4 ** level))
-        want = max(1, min(want, remaining, len(todo)))
-        centres = todo[cluster_shading_points(points[todo], normals[todo], want, rng,
-                                              alpha=1.0 / max(spacing, TINY))]
-        remaining -= len(centres)
-        hits = trace_gather(tracer, points[centres], normals[centres], geo[centres], rays, rng)
-        fixed = hits.radiance(radiance_at)
-        readers = hits.readers(earlier_at) if earlier_at is not None else None
-
-        def arriving() -> np.ndarray:
-            return fixed if readers is None else fixed + hits.read(readers)
-        radius = np.clip(hits.distance, spacing / (2 * accuracy), 1.5 * spacing / accuracy)
-
-        def records_of(result: GatherResult) -> Records:
-            return Records(points[centres], normals[centres], geo[centres], result.value, radius, result.noise,
-                           np.full(len(centres), level))
-
-        new = records_of(hits.result(arriving()))
-        clock = time.perf_counter()
-        pairs = blend.add(new, keep_pairs=level == 0 and passes > 0)
-        stats["seconds"]["interpolation"] += time.perf_counter() - clock
-        for _ in range(passes if level == 0 else 0):
-            clock = time.perf_counter()
-            early, reached, _ = blend.result(tolerance)
-            lost = np.flatnonzero(~reached)
-            if len(lost):
-                early[lost] = fallback(tracer, new, points[lost], normals[lost], geo[lost], visibility)
-            stats["seconds"]["interpolation"] += time.perf_counter() - clock
-            if cancelled is not None and cancelled():
-                return None, stats
-            on_pass(early)
-            new = records_of(hits.result(arriving()))
-            clock = time.perf_counter()
-            blend.reblend(pairs, new)
-            stats["seconds"]["interpolation"] += time.perf_counter() - clock
-        records = records.extend(new)
-        stats["clusters"].append(int(len(centres)))
-        stats["gather rays"].append(int(hits.traced))
-        clock = time.perf_counter()
-        value, covered, disagree = blend.result(tolerance)
-        stats["seconds"]["interpolation"] += time.perf_counter() - clock
-        todo = np.flatnonzero(~covered | disagree)
-        stats["refined texels"].append(int(len(todo)))
-        spacing *= 0.5
-        if progress is not None:
-            progress((level + 1) / (levels + 1))
-    lost = np.flatnonzero(~covered)
-    stats["uncovered texels"] = int(len(lost))
-    if len(lost):
-        clock = time.perf_counter()
-        value[lost] = fallback(tracer, records, points[lost], normals[lost], geo[lost], visibility)
-        stats["seconds"]["interpolation"] += time.perf_counter() - clock
-    visibility.append(blend.visibility_rays)
-    stats["visibility rays"] = int(sum(visibility))
-    stats["records"] = len(records)
-    return value, stats
+    return CacheRun(scene, light, rng, settings or CacheSettings(), cancelled).run(progress)

@@ -30,7 +30,7 @@ the gather itself instead of photons: a Jacobi iteration of radiosity's
 gathering form (Cohen & Wallace 1993, ch. 5) with the lightmap as the basis,
 one bounce per pass.  Level 0's gather rays are traced once; pass k re-reads
 their hits with the texels' bounces 1..k-1 from pass k-1
-(gather.irradiance_cache ``passes``), so N bounces cost one set of rays, N - 1
+(gather.ArrivingLight ``passes``), so N bounces cost one set of rays, N - 1
 bilinear reads per hit and the refinement levels of the last pass.  No photon
 is traced.  Where some reflector has no lightmap (a shadows-only caster), a sky
 adds light, or an emitter lies outside the ray scene, the photons of the
@@ -40,6 +40,7 @@ pipeline above are used instead.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -99,7 +100,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     are stored from their first reflection on: the gather adds the sky's bounces 2..N.
     lightmap_lookup: None, or a callable (indirect=None) returning the bake's direct lightmap,
     with ``indirect`` (N, 3) at the texels as a second field (kernels.lightmap.LightmapLookup),
-    called only if the hits read it.  A gather hit on a baked surface reads its direct light there instead of tracing shadow rays (the lightmap holds
+    called only if the hits read it.  A gather hit on a baked surface reads its direct light
+    there instead of tracing shadow rays (the lightmap holds
     the lights' and the emitters' direct light, so only where both would be exact: every
     emitter in the ray scene).  Where the texels are fewer than the first level's gather
     rays, the cut is looked up once per texel and the hits read that field instead of the cut.
@@ -112,197 +114,44 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     phase names; stats also counts photons, cut nodes, clusters and rays.
     """
     s = resolve_settings(settings_dict)
-    bounces = int(s["bounces"])
-    points = np.asarray(points, np.float64).reshape(-1, 3)
-    n = len(points)
-    up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (n, 3))
-    geo = _unit(np.asarray(geometric_normals, np.float64).reshape(-1, 3), up)
-    nrm = _unit(np.asarray(normals, np.float64).reshape(-1, 3), geo)
-    geo = geo * np.where(np.einsum("ij,ij->i", geo, nrm, optimize=True) < 0, -1.0, 1.0)[:, None]
-    albedo = np.nan_to_num(np.clip(np.asarray(albedo_per_triangle, np.float64).reshape(-1, 3), 0.0, 1.0))
-    if len(albedo) != len(tracer.triangles):
-        raise BakeError(f"albedo has {len(albedo)} triangles, the ray scene {len(tracer.triangles)}")
-    seconds = {k: 0.0 for k in PHASES}
-    stats = {"phase_seconds": seconds, "settings": s, "texels": n, "photons emitted": 0, "photons stored": 0,
-             "photon rays": 0, "lights skipped": [], "cut nodes": 0, "cut unresolved": 0,
-             "exact estimates": 0, "cut lookups": 0, "exact lookups": 0, "clusters": [], "gather rays": [],
-             "visibility rays": 0,
-             "direct rays at hits": 0, "direct lookups at hits": 0, "cut lookups at texels": 0,
-             "bounce source": "none", "lightmap passes": 0, "lightmap pass lookups": 0}
+    scene = IndirectScene.of(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle,
+                             sky)
+    scene.lightmap_lookup, scene.albedo_lookup = lightmap_lookup, albedo_lookup
+    n, bounces = len(scene.points), int(s["bounces"])
+    stats = new_stats(s, n)
     result = np.zeros((n, 3), np.float32)
-    active = [l for l in lights if np.max(l.power) > 0]
-    has_emitters = emitters is not None and len(emitters) > 0 and emitters.power > 0
-    has_sky = sky is not None and np.max(sky.power) > 0
-    if bounces <= 0 or n == 0 or len(tracer.triangles) == 0 or not (active or has_emitters or has_sky):
+    if bounces <= 0 or n == 0 or len(tracer.triangles) == 0 or not (scene.lights or scene.has_emitters
+                                                                     or scene.has_sky):
         return result, stats
 
-    first = 1  # the lights' direct light at the hits is traced, not photons'
-    # Emitters in the ray scene are sampled at the hits with MIS (bounded variance); only
-    # emitters the rays cannot find need their direct light from bounce-0 photons.
-    emitters_exact = has_emitters and bool(getattr(emitters, "traced", False))
-    emitter_first = 1 if emitters_exact else 0
+    plan = BouncePlan.of(scene, s, stats)
     cut = None
-    # Where every surface that reflects is baked, the hits of bounce k read bounces 1..k-1
-    # from the lightmap of an earlier gather pass: no photons at all.
-    bounces_from_map = (s["bounce_source"] == "auto" and lightmap_lookup is not None
-                        and bounces >= 2 and (emitters_exact or not has_emitters) and not has_sky)
-    earlier = {"map": None}  # the texels' bounces so far, for the passes' hits to read
-    reflects = albedo.max(axis=1) > 0
-    if bounces_from_map:
-        earlier["map"] = lightmap_lookup(np.zeros((n, 3), np.float32), direct=False)
-        bounces_from_map = bool(np.all(earlier["map"].prim_page[reflects] >= 0))
-    lights_emit = bool(active) and bounces - 1 >= first and not bounces_from_map
-    emitters_emit = has_emitters and bounces - 1 >= emitter_first and not bounces_from_map
-    sky_emit = has_sky and bounces >= 2
-    stats["bounce source"] = ("lightmap passes" if bounces_from_map
-                              else "photons" if lights_emit or emitters_emit or sky_emit else "none")
-    if lights_emit or emitters_emit or sky_emit:
-        clock = time.perf_counter()
-        lo = tracer.vertices.min(axis=0).astype(np.float64)
-        hi = tracer.vertices.max(axis=0).astype(np.float64)
-        sources = (active if lights_emit else []) + ([sky] if sky_emit else [])
-        emission = photons.emit_photons(sources, emitters if emitters_emit else None, int(s["photons"]), rng,
-                                        (lo, hi), tracer=tracer, probes=int(s["probes"]))
-        store_from = np.full(len(emission.origins), first)
-        if emitters_emit:
-            store_from[emission.source == len(emission.sources) - 1] = emitter_first
-        if sky_emit:
-            store_from[emission.source == next(i for i, x in enumerate(emission.sources) if x is sky)] = 1
-        photon_map = photons.trace_photons(tracer, emission.origins, emission.directions, emission.flux, albedo,
-                                           bounces - 1, rng, store_from=store_from)
-        seconds["photon tracing"] += time.perf_counter() - clock
-        stats["photons emitted"] = int(len(emission.origins))
-        stats["photons stored"] = int(len(photon_map))
-        stats["photon rays"] = int(photon_map.rays + emission.probe_rays)
-        stats["lights skipped"] = [getattr(x, "name", "emissive surfaces") for x in emission.skipped]
+    if plan.photons:
+        photon_map = trace_bounce_photons(scene, plan, s, rng, stats)
         if cancelled is not None and cancelled():
             return None
-        clock = time.perf_counter()
-        estimate = PhotonEstimate(photon_map.positions, photon_map.normals, photon_map.flux,
-                                  k=int(s["photons_per_estimate"]), tracer=tracer)
-        seconds["kd-tree"] += time.perf_counter() - clock
-        clock = time.perf_counter()
-        cut = IlluminationCut(estimate, float(s["cut_threshold"]))
-        seconds["illumination cut"] += time.perf_counter() - clock
-        stats["cut nodes"] = len(cut)
-        stats["cut unresolved"] = int((~cut.resolved).sum())
+        cut = illumination_cut(scene, photon_map, s, stats)
         if progress is not None:
             progress(0.3)
 
-    hit_settings = BakeSettings(shadow_samples=int(s["shadow_samples"]), emissive_samples=int(s["shadow_samples"]))
-    clusters = s["clusters"]
-    if clusters is None:
-        clusters = min(max(1, -(-n // int(s["texels_per_cluster"]))), int(s["max_clusters"]))
-    clusters = int(clusters)
-    # The lightmap's direct light is the lights' and the emitters' together: reading it costs
-    # about as much as two shadow rays and is the texels' many-ray average, where the hit's own
-    # few rays of a soft light or an emitter are noisy.
-    rays_per_hit = (sum(direct.light_sample_count(l, hit_settings) for l in active)
-                    + (2 * hit_settings.emissive_samples if has_emitters else 0))
-    direct_from_map = (lightmap_lookup is not None and (emitters_exact or not has_emitters)
-                       and rays_per_hit >= LOOKUP_MIN_RAYS)
-    # A cut lookup per texel, read bilinearly by the hits, costs less than one per hit where
-    # the texels are fewer than the first level's gather rays (the cut's light is smooth; the
-    # contrast test sends hits where it is not back to the cut).
-    cut_from_map = (lightmap_lookup is not None and cut is not None
-                    and n < clusters * int(s["gather_rays"]))
-    lightmap = None
-    if direct_from_map or cut_from_map:
-        at_texels = None
-        if cut_from_map:
-            clock = time.perf_counter()
-            at_texels = cut.irradiance(points, geo)[0] / np.pi
-            stats["cut lookups"] += n
-            seconds["illumination cut"] += time.perf_counter() - clock
-        lightmap = lightmap_lookup(at_texels)
-    inside = {"seconds": 0.0}
-
-    def albedo_at(y, ny, prim):
-        """(H, 3) albedo at gather hits: the texels' where the hit reads them, else its triangle's."""
-        value = np.take(albedo, prim, axis=0)
-        if albedo_lookup is not None and len(y):
-            texel, ok = albedo_lookup.read(y, ny, prim, tested=(False,))[0]
-            value[ok] = np.clip(texel[ok] / np.pi, 0.0, 1.0)
-        return value
-
-    def on_pass(value):
-        """The texels' bounces so far become what the next pass's hits read."""
-        earlier["map"] = lightmap_lookup(value.astype(np.float32), direct=False)
-        stats["lightmap passes"] += 1
-
-    def earlier_at(y, ny, prim):
-        """A reader of the radiance that gather hits reflect of the bounces an earlier pass put
-        in the texels (the texels' values are read untested: that light is smooth)."""
-        taps = earlier["map"].taps(y, ny, prim)
-        reflect = albedo_at(y, ny, prim) / np.pi
-
-        def read():
-            value, ok = earlier["map"].read_taps(taps, tested=(False,))[0]
-            stats["lightmap pass lookups"] += int(ok.sum())
-            return np.where(ok[:, None], reflect * value, 0.0)
-
-        return read
-
-    def radiance_at(y, ny, prim):
-        """Radiance leaving gather hits towards the gather origin: albedo / pi x E(y)."""
-        start = time.perf_counter()
-        # Black surfaces (a lamp's own mesh) reflect nothing: no lookup, no shadow rays.
-        hits = len(y)
-        live = np.take(reflects, prim)
-        everything = bool(live.all())
-        if not everything:
-            live = np.flatnonzero(live)
-            y, ny, prim = y[live], ny[live], prim[live]
-        e = np.zeros((len(y), 3))
-        fields = lightmap.read(y, ny, prim) if lightmap is not None else []
-
-        def from_map(field: int, counter: str) -> np.ndarray:
-            """Add the lightmap field where the hits read it; the rows it could not read."""
-            value, ok = fields[field]
-            e[ok] += value[ok]
-            stats[counter] += int(ok.sum())
-            return np.flatnonzero(~ok)
-
-        if cut is not None:
-            todo = from_map(1, "cut lookups at texels") if cut_from_map else np.arange(len(y))
-            value, exact = cut.irradiance(y[todo], ny[todo])
-            e[todo] += value
-            stats["cut lookups"] += len(todo)
-            stats["exact lookups"] += int(exact.sum())
-        seconds["illumination cut" if cut is not None else "direct at gather hits"] += time.perf_counter() - start
-        clock = time.perf_counter()
-        rays_before = tracer.ray_count
-        traced = from_map(0, "direct lookups at hits") if direct_from_map else slice(None)
-        at = (y, ny) if isinstance(traced, slice) else (y[traced], ny[traced])
-        if len(at[0]):
-            e[traced] += np.pi * direct.direct_light(
-                tracer, at[0], at[1], at[1], active, emitters if emitters_exact else None, hit_settings, rng,
-                pick_lights=HIT_LIGHTS)
-        stats["direct rays at hits"] += tracer.ray_count - rays_before
-        seconds["direct at gather hits"] += time.perf_counter() - clock
-        inside["seconds"] += time.perf_counter() - start
-        e *= albedo_at(y, ny, prim) / np.pi
-        if everything:
-            return e
-        out = np.zeros((hits, 3))
-        out[live] = e
-        return out
-
-    clock = time.perf_counter()
+    hits = GatherHits.of(scene, plan, cut, s, rng, stats)
 
     def cache_progress(fraction):
         if progress is not None:
             progress(0.3 + 0.7 * fraction)
 
+    clock = time.perf_counter()
     value, cache_stats = gather.irradiance_cache(
-        tracer, points, nrm, geo, radiance_at, rng, clusters=clusters, rays=int(s["gather_rays"]),
-        accuracy=float(s["accuracy"]), levels=int(s["refine_levels"]), tolerance=float(s["refine_tolerance"]),
-        budget=float(s["cluster_budget"]), progress=cache_progress, cancelled=cancelled,
-        passes=bounces - 1 if bounces_from_map else 0, earlier_at=earlier_at if bounces_from_map else None,
-        on_pass=on_pass)
+        gather.GatherScene(tracer, scene.points, scene.normals, scene.geo),
+        gather.ArrivingLight(hits.radiance_at, hits.earlier_at if plan.from_map else None,
+                             bounces - 1 if plan.from_map else 0, hits.on_pass),
+        rng, gather.CacheSettings(hits.clusters, int(s["gather_rays"]), float(s["accuracy"]),
+                                  int(s["refine_levels"]), float(s["refine_tolerance"]), float(s["cluster_budget"])),
+        progress=cache_progress, cancelled=cancelled)
     if value is None:
         return None
-    spent = time.perf_counter() - clock - inside["seconds"]
+    spent = time.perf_counter() - clock - hits.inside_seconds
+    seconds = stats["phase_seconds"]
     seconds["interpolation"] += cache_stats["seconds"]["interpolation"]
     seconds["irradiance cache"] += max(spent - cache_stats["seconds"]["interpolation"], 0.0)
     if cut is not None:
@@ -311,3 +160,269 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
         stats[key] = cache_stats.get(key)
     result = np.clip(np.nan_to_num(value, nan=0.0, posinf=0.0), 0.0, None).astype(np.float32)
     return result, stats
+
+
+def new_stats(settings: dict, texels: int) -> dict:
+    """indirect_light's stats before anything ran: zero seconds per phase, zero counts."""
+    return {"phase_seconds": {k: 0.0 for k in PHASES}, "settings": settings, "texels": texels,
+            "photons emitted": 0, "photons stored": 0, "photon rays": 0, "lights skipped": [], "cut nodes": 0,
+            "cut unresolved": 0, "exact estimates": 0, "cut lookups": 0, "exact lookups": 0, "clusters": [],
+            "gather rays": [], "visibility rays": 0, "direct rays at hits": 0, "direct lookups at hits": 0,
+            "cut lookups at texels": 0, "bounce source": "none", "lightmap passes": 0,
+            "lightmap pass lookups": 0}
+
+
+@dataclass
+class IndirectScene:
+    """indirect_light's inputs, checked: the tracer, the texels' points (N, 3) float64, unit
+    shading normals and unit geometric normals on their side, the lights with power, the
+    emitters, albedo (T, 3) float64 in [0, 1] per ray-scene triangle, the sky photon source and
+    the lightmap and albedo lookups (indirect_light's arguments)."""
+
+    tracer: object
+    points: np.ndarray
+    normals: np.ndarray
+    geo: np.ndarray
+    lights: list
+    emitters: object
+    albedo: np.ndarray
+    sky: object
+    lightmap_lookup: object = None
+    albedo_lookup: object = None
+
+    @staticmethod
+    def of(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle, sky):
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (len(points), 3))
+        geo = _unit(np.asarray(geometric_normals, np.float64).reshape(-1, 3), up)
+        nrm = _unit(np.asarray(normals, np.float64).reshape(-1, 3), geo)
+        geo = geo * np.where(np.einsum("ij,ij->i", geo, nrm, optimize=True) < 0, -1.0, 1.0)[:, None]
+        albedo = np.nan_to_num(np.clip(np.asarray(albedo_per_triangle, np.float64).reshape(-1, 3), 0.0, 1.0))
+        if len(albedo) != len(tracer.triangles):
+            raise BakeError(f"albedo has {len(albedo)} triangles, the ray scene {len(tracer.triangles)}")
+        active = [l for l in lights if np.max(l.power) > 0]
+        return IndirectScene(tracer, points, nrm, geo, active, emitters, albedo, sky)
+
+    @property
+    def has_emitters(self) -> bool:
+        return self.emitters is not None and len(self.emitters) > 0 and self.emitters.power > 0
+
+    @property
+    def has_sky(self) -> bool:
+        return self.sky is not None and np.max(self.sky.power) > 0
+
+    @property
+    def emitters_exact(self) -> bool:
+        """Emitters in the ray scene are sampled at the hits with MIS (bounded variance); only
+        emitters the rays cannot find need their direct light from bounce-0 photons."""
+        return self.has_emitters and bool(getattr(self.emitters, "traced", False))
+
+
+@dataclass
+class BouncePlan:
+    """Where the gather hits find the light of bounces 1..N-1: from the lightmap of earlier
+    gather passes (from_map, with ``earlier`` the lookup of the texels' bounces so far), or from
+    photons of the lights, the emitters and the sky (each source's flag)."""
+
+    from_map: bool
+    lights_emit: bool
+    emitters_emit: bool
+    sky_emit: bool
+    emitter_first: int
+    earlier: object = None
+
+    FIRST = 1  # the lights' direct light at the hits is traced, so their photons start at bounce 1
+
+    @property
+    def photons(self) -> bool:
+        return self.lights_emit or self.emitters_emit or self.sky_emit
+
+    @staticmethod
+    def of(scene: IndirectScene, s: dict, stats: dict) -> "BouncePlan":
+        bounces = int(s["bounces"])
+        emitters_exact = scene.emitters_exact
+        emitter_first = 1 if emitters_exact else 0
+        # Where every surface that reflects is baked, the hits of bounce k read bounces 1..k-1
+        # from the lightmap of an earlier gather pass: no photons at all.
+        from_map = (s["bounce_source"] == "auto" and scene.lightmap_lookup is not None
+                    and bounces >= 2 and (emitters_exact or not scene.has_emitters) and not scene.has_sky)
+        earlier = None
+        if from_map:
+            earlier = scene.lightmap_lookup(np.zeros((len(scene.points), 3), np.float32), direct=False)
+            from_map = bool(np.all(earlier.prim_page[scene.albedo.max(axis=1) > 0] >= 0))
+        lights_emit = bool(scene.lights) and bounces - 1 >= BouncePlan.FIRST and not from_map
+        emitters_emit = scene.has_emitters and bounces - 1 >= emitter_first and not from_map
+        sky_emit = scene.has_sky and bounces >= 2
+        plan = BouncePlan(from_map, lights_emit, emitters_emit, sky_emit, emitter_first, earlier)
+        stats["bounce source"] = "lightmap passes" if from_map else "photons" if plan.photons else "none"
+        return plan
+
+
+def trace_bounce_photons(scene: IndirectScene, plan: BouncePlan, s: dict, rng, stats: dict):
+    """Photons of the plan's sources, stored from the bounce each source's hits do not trace
+    (photons.emit_photons, photons.trace_photons)."""
+    clock = time.perf_counter()
+    tracer, emitters, sky = scene.tracer, scene.emitters, scene.sky
+    lo = tracer.vertices.min(axis=0).astype(np.float64)
+    hi = tracer.vertices.max(axis=0).astype(np.float64)
+    sources = (scene.lights if plan.lights_emit else []) + ([sky] if plan.sky_emit else [])
+    emission = photons.emit_photons(sources, emitters if plan.emitters_emit else None, int(s["photons"]), rng,
+                                    (lo, hi), tracer=tracer, probes=int(s["probes"]))
+    store_from = np.full(len(emission.origins), BouncePlan.FIRST)
+    if plan.emitters_emit:
+        store_from[emission.source == len(emission.sources) - 1] = plan.emitter_first
+    if plan.sky_emit:
+        store_from[emission.source == next(i for i, x in enumerate(emission.sources) if x is sky)] = 1
+    photon_map = photons.trace_photons(tracer, emission.origins, emission.directions, emission.flux, scene.albedo,
+                                       int(s["bounces"]) - 1, rng, store_from=store_from)
+    stats["phase_seconds"]["photon tracing"] += time.perf_counter() - clock
+    stats["photons emitted"] = int(len(emission.origins))
+    stats["photons stored"] = int(len(photon_map))
+    stats["photon rays"] = int(photon_map.rays + emission.probe_rays)
+    stats["lights skipped"] = [getattr(x, "name", "emissive surfaces") for x in emission.skipped]
+    return photon_map
+
+
+def illumination_cut(scene: IndirectScene, photon_map, s: dict, stats: dict) -> IlluminationCut:
+    """The photons' kd-tree and illumination cut (Wang et al. 2009, cut.py)."""
+    seconds = stats["phase_seconds"]
+    clock = time.perf_counter()
+    estimate = PhotonEstimate(photon_map.positions, photon_map.normals, photon_map.flux,
+                              k=int(s["photons_per_estimate"]), tracer=scene.tracer)
+    seconds["kd-tree"] += time.perf_counter() - clock
+    clock = time.perf_counter()
+    cut = IlluminationCut(estimate, float(s["cut_threshold"]))
+    seconds["illumination cut"] += time.perf_counter() - clock
+    stats["cut nodes"] = len(cut)
+    stats["cut unresolved"] = int((~cut.resolved).sum())
+    return cut
+
+
+class GatherHits:
+    """The radiance that gather hits reflect towards the gather origin, for
+    gather.irradiance_cache: albedo / pi x E(y), E from the lightmap where the hits read it,
+    the illumination cut, shadow rays, and earlier passes' bounces (``earlier_at``)."""
+
+    def __init__(self, scene: IndirectScene, plan: BouncePlan, cut, hit_settings: BakeSettings, rng, stats: dict):
+        self.scene, self.plan, self.cut, self.hit_settings, self.rng, self.stats = (
+            scene, plan, cut, hit_settings, rng, stats)
+        self.reflects = scene.albedo.max(axis=1) > 0
+        self.lightmap = None
+        self.direct_from_map = self.cut_from_map = False
+        self.clusters = 0
+        self.inside_seconds = 0.0
+
+    @staticmethod
+    def of(scene: IndirectScene, plan: BouncePlan, cut, s: dict, rng, stats: dict) -> "GatherHits":
+        """The hits' reader, with the lightmap the hits read where reading beats tracing."""
+        hits = GatherHits(scene, plan, cut, BakeSettings(shadow_samples=int(s["shadow_samples"]),
+                                                         emissive_samples=int(s["shadow_samples"])), rng, stats)
+        n, clusters = len(scene.points), s["clusters"]
+        if clusters is None:
+            clusters = min(max(1, -(-n // int(s["texels_per_cluster"]))), int(s["max_clusters"]))
+        hits.clusters = int(clusters)
+        # The lightmap's direct light is the lights' and the emitters' together: reading it costs
+        # about as much as two shadow rays and is the texels' many-ray average, where the hit's own
+        # few rays of a soft light or an emitter are noisy.
+        rays_per_hit = (sum(direct.light_sample_count(l, hits.hit_settings) for l in scene.lights)
+                        + (2 * hits.hit_settings.emissive_samples if scene.has_emitters else 0))
+        lookup = scene.lightmap_lookup
+        hits.direct_from_map = (lookup is not None and (scene.emitters_exact or not scene.has_emitters)
+                                and rays_per_hit >= LOOKUP_MIN_RAYS)
+        # A cut lookup per texel, read bilinearly by the hits, costs less than one per hit where
+        # the texels are fewer than the first level's gather rays (the cut's light is smooth; the
+        # contrast test sends hits where it is not back to the cut).
+        hits.cut_from_map = (lookup is not None and cut is not None
+                             and n < hits.clusters * int(s["gather_rays"]))
+        if hits.direct_from_map or hits.cut_from_map:
+            at_texels = None
+            if hits.cut_from_map:
+                clock = time.perf_counter()
+                at_texels = cut.irradiance(scene.points, scene.geo)[0] / np.pi
+                stats["cut lookups"] += n
+                stats["phase_seconds"]["illumination cut"] += time.perf_counter() - clock
+            hits.lightmap = lookup(at_texels)
+        return hits
+
+    def albedo_at(self, y, ny, prim):
+        """(H, 3) albedo at gather hits: the texels' where the hit reads them, else its triangle's."""
+        value = np.take(self.scene.albedo, prim, axis=0)
+        if self.scene.albedo_lookup is not None and len(y):
+            texel, ok = self.scene.albedo_lookup.read(y, ny, prim, tested=(False,))[0]
+            value[ok] = np.clip(texel[ok] / np.pi, 0.0, 1.0)
+        return value
+
+    def on_pass(self, value):
+        """The texels' bounces so far become what the next pass's hits read."""
+        self.plan.earlier = self.scene.lightmap_lookup(value.astype(np.float32), direct=False)
+        self.stats["lightmap passes"] += 1
+
+    def earlier_at(self, y, ny, prim):
+        """A reader of the radiance that gather hits reflect of the bounces an earlier pass put
+        in the texels (the texels' values are read untested: that light is smooth)."""
+        taps = self.plan.earlier.taps(y, ny, prim)
+        reflect = self.albedo_at(y, ny, prim) / np.pi
+
+        def read():
+            value, ok = self.plan.earlier.read_taps(taps, tested=(False,))[0]
+            self.stats["lightmap pass lookups"] += int(ok.sum())
+            return np.where(ok[:, None], reflect * value, 0.0)
+
+        return read
+
+    def radiance_at(self, y, ny, prim):
+        """Radiance leaving gather hits towards the gather origin: albedo / pi x E(y)."""
+        start = time.perf_counter()
+        # Black surfaces (a lamp's own mesh) reflect nothing: no lookup, no shadow rays.
+        hits = len(y)
+        live = np.take(self.reflects, prim)
+        everything = bool(live.all())
+        if not everything:
+            live = np.flatnonzero(live)
+            y, ny, prim = y[live], ny[live], prim[live]
+        e = np.zeros((len(y), 3))
+        fields = self.lightmap.read(y, ny, prim) if self.lightmap is not None else []
+        self.add_cut(e, fields, y, ny, start)
+        self.add_direct(e, fields, y, ny)
+        self.inside_seconds += time.perf_counter() - start
+        e *= self.albedo_at(y, ny, prim) / np.pi
+        if everything:
+            return e
+        out = np.zeros((hits, 3))
+        out[live] = e
+        return out
+
+    def from_map(self, e, fields, field: int, counter: str) -> np.ndarray:
+        """Add the lightmap field where the hits read it to ``e``; the rows it could not read."""
+        value, ok = fields[field]
+        e[ok] += value[ok]
+        self.stats[counter] += int(ok.sum())
+        return np.flatnonzero(~ok)
+
+    def add_cut(self, e, fields, y, ny, start):
+        """Add the cut's light of bounces 1..N-1 at the hits (from the texels where they read it)."""
+        cut, stats = self.cut, self.stats
+        if cut is not None:
+            todo = (self.from_map(e, fields, 1, "cut lookups at texels") if self.cut_from_map
+                    else np.arange(len(y)))
+            value, exact = cut.irradiance(y[todo], ny[todo])
+            e[todo] += value
+            stats["cut lookups"] += len(todo)
+            stats["exact lookups"] += int(exact.sum())
+        stats["phase_seconds"]["illumination cut" if cut is not None else "direct at gather hits"] += (
+            time.perf_counter() - start)
+
+    def add_direct(self, e, fields, y, ny):
+        """Add the lights' and the exact emitters' direct light at the hits: the lightmap's where
+        they read it, else shadow rays (direct.direct_light, HIT_LIGHTS lights picked)."""
+        scene, stats = self.scene, self.stats
+        clock = time.perf_counter()
+        rays_before = scene.tracer.ray_count
+        traced = self.from_map(e, fields, 0, "direct lookups at hits") if self.direct_from_map else slice(None)
+        at = (y, ny) if isinstance(traced, slice) else (y[traced], ny[traced])
+        if len(at[0]):
+            e[traced] += np.pi * direct.direct_light(
+                scene.tracer, at[0], at[1], at[1], scene.lights, scene.emitters if scene.emitters_exact else None,
+                self.hit_settings, self.rng, pick_lights=HIT_LIGHTS)
+        stats["direct rays at hits"] += scene.tracer.ray_count - rays_before
+        stats["phase_seconds"]["direct at gather hits"] += time.perf_counter() - clock

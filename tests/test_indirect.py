@@ -432,8 +432,9 @@ def test_interpolation_never_crosses_a_wall():
     def radiance_at(y, ny, prim):
         return np.where(y[:, :1] < 2.01, 1.0, 0.0) * np.ones((1, 3))
 
-    value, stats = gather.irradiance_cache(tracer, points, normals, normals, radiance_at, rng, clusters=60,
-                                           rays=32, accuracy=0.5)
+    value, stats = gather.irradiance_cache(gather.GatherScene(tracer, points, normals, normals),
+                                           gather.ArrivingLight(radiance_at), rng,
+                                           gather.CacheSettings(clusters=60, rays=32, accuracy=0.5))
     lit = points[:, 0] < 2.01
     assert np.all(value[~lit] == 0)
     assert value[lit].min() > 0.5
@@ -461,8 +462,9 @@ def test_plane_fit_removes_much_of_the_blend_bias_beside_a_glowing_wall(monkeypa
         return np.where(prim[:, None] < 2, le, 0.0) * np.ones((1, 3))
 
     def error():
-        value, _ = gather.irradiance_cache(tracer, points, normals, normals, radiance_at, np.random.default_rng(4),
-                                           clusters=100, rays=4096, accuracy=0.5, levels=0)
+        value, _ = gather.irradiance_cache(gather.GatherScene(tracer, points, normals, normals),
+                                           gather.ArrivingLight(radiance_at), np.random.default_rng(4),
+                                           gather.CacheSettings(clusters=100, rays=4096, accuracy=0.5, levels=0))
         assert np.isfinite(value).all() and value.min() >= 0.0
         assert np.allclose(value, value[:, :1])
         return float(np.sqrt(np.mean((value[:, 0] - expected) ** 2)) / expected.mean())
