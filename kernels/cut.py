@@ -273,27 +273,8 @@ class KdTree:
             cuts = np.flatnonzero(np.diff(batch)) + 1
             for part in np.split(np.arange(len(pending)), cuts):
                 idx = pending[part]
-                x = queries[idx]
                 f = None if facing is None else facing[idx]
-                r2 = radius[idx] ** 2
-                lq, leaf, near2, far2 = self._leaves(x, radius[idx], f)
-                inside = np.clip((r2[lq] - near2) / np.maximum(far2 - near2, TINY), 0.0, 1.0)
-                held = np.bincount(lq, counts[leaf] * inside, minlength=len(idx))
-                shrunk2 = r2 * np.minimum(SHRINK * k / np.maximum(held, TINY), 1.0)
-                first = near2 <= shrunk2[lq]
-                q, i, d2 = self._points(x, lq[first], leaf[first], shrunk2, f)
-                have = np.bincount(q, minlength=len(idx))
-                short = (have < k) & (shrunk2 < r2)
-                if np.any(short):  # the shrunk radius held too few: read the rest of the ball
-                    rest = short[lq] & ~first
-                    q2, i2, d22 = self._points(x, lq[rest], leaf[rest], r2, f)
-                    q, i, d2 = np.concatenate([q, q2]), np.concatenate([i, i2]), np.concatenate([d2, d22])
-                    # Points of the leaves read first lying between the two radii.
-                    q3, i3, d23 = self._points(x, lq[short[lq] & first], leaf[short[lq] & first], r2, f)
-                    ring = d23 > shrunk2[q3]
-                    q, i, d2 = (np.concatenate([q, q3[ring]]), np.concatenate([i, i3[ring]]),
-                                np.concatenate([d2, d23[ring]]))
-                    have = np.bincount(q, minlength=len(idx))
+                q, i, d2, have = self._ball_points(queries[idx], radius[idx], k, f, counts)
                 capped = (radius[idx] >= max_radius) | (radius[idx] >= reach[idx])
                 done = (have >= k) | capped
                 keep = done[q]
@@ -309,22 +290,52 @@ class KdTree:
             grow = grow[~done_all]
             radius[pending] = np.minimum(np.minimum(radius[pending] * grow, max_radius),
                                          np.maximum(reach[pending], radius[pending]))
-        q = np.concatenate(found_q)
-        i = np.concatenate(found_i)
-        d2 = np.concatenate(found_d)
-        # One sort by query, then distance: the key is the query's number plus its distance
-        # over (a little more than) its largest, which lies in [0, 1).
-        top = np.zeros(n)
-        np.maximum.at(top, q, d2)
-        order = np.argsort(q + d2 / np.maximum(top[q] * (1.0 + 1e-9), TINY), kind="stable")
-        q, i, d2 = q[order], i[order], d2[order]
-        first = np.searchsorted(q, np.arange(n))
-        rank = np.arange(len(q)) - first[q]
-        keep = rank < k
-        q, i, d2, rank = q[keep], i[keep], d2[keep], rank[keep]
-        kth = rank == k - 1
-        radius2[q[kth]] = d2[kth]
-        return q, i, d2, rank, radius2
+        return _k_nearest(np.concatenate(found_q), np.concatenate(found_i), np.concatenate(found_d), k, radius2)
+
+    def _ball_points(self, x, radius, k, facing, counts):
+        """(query (P,), sorted index (P,), squared distance (P,), count per query (m,)) of the
+        points within ``radius`` (m,) of queries x (m, 3): read first to a radius shrunk to hold
+        about SHRINK x k by ``counts`` (L,), the points per leaf, the rest only where that held
+        fewer than k."""
+        r2 = radius ** 2
+        lq, leaf, near2, far2 = self._leaves(x, radius, facing)
+        inside = np.clip((r2[lq] - near2) / np.maximum(far2 - near2, TINY), 0.0, 1.0)
+        held = np.bincount(lq, counts[leaf] * inside, minlength=len(x))
+        shrunk2 = r2 * np.minimum(SHRINK * k / np.maximum(held, TINY), 1.0)
+        first = near2 <= shrunk2[lq]
+        q, i, d2 = self._points(x, lq[first], leaf[first], shrunk2, facing)
+        have = np.bincount(q, minlength=len(x))
+        short = (have < k) & (shrunk2 < r2)
+        if np.any(short):  # the shrunk radius held too few: read the rest of the ball
+            rest = short[lq] & ~first
+            q2, i2, d22 = self._points(x, lq[rest], leaf[rest], r2, facing)
+            q, i, d2 = np.concatenate([q, q2]), np.concatenate([i, i2]), np.concatenate([d2, d22])
+            # Points of the leaves read first lying between the two radii.
+            q3, i3, d23 = self._points(x, lq[short[lq] & first], leaf[short[lq] & first], r2, facing)
+            ring = d23 > shrunk2[q3]
+            q, i, d2 = (np.concatenate([q, q3[ring]]), np.concatenate([i, i3[ring]]),
+                        np.concatenate([d2, d23[ring]]))
+            have = np.bincount(q, minlength=len(x))
+        return q, i, d2, have
+
+
+def _k_nearest(q, i, d2, k, radius2):
+    """The k nearest of the points found per query, in ascending distance: KdTree.nearest's
+    (query, sorted index, squared distance, rank, radius2), radius2 (n,) updated to the k-th's."""
+    n = len(radius2)
+    # One sort by query, then distance: the key is the query's number plus its distance
+    # over (a little more than) its largest, which lies in [0, 1).
+    top = np.zeros(n)
+    np.maximum.at(top, q, d2)
+    order = np.argsort(q + d2 / np.maximum(top[q] * (1.0 + 1e-9), TINY), kind="stable")
+    q, i, d2 = q[order], i[order], d2[order]
+    first = np.searchsorted(q, np.arange(n))
+    rank = np.arange(len(q)) - first[q]
+    keep = rank < k
+    q, i, d2, rank = q[keep], i[keep], d2[keep], rank[keep]
+    kth = rank == k - 1
+    radius2[q[kth]] = d2[kth]
+    return q, i, d2, rank, radius2
 
 
 class PhotonEstimate:

@@ -347,33 +347,62 @@ class EmitterSet:
         return points, self.normal[index], self.radiance[index], pdf, self.triangle_ids[index]
 
 
-def direct_light(tracer, points, normals, geometric_normals, lights, emitters, settings, rng,
-                 progress=None, cancelled=None, sun_visibility=None, footprint=None,
-                 pick_lights=None) -> np.ndarray:
-    """E / pi at each texel from every light and emissive triangle: (N, 3) float32.
+@dataclass
+class Receivers:
+    """Points that receive light.  points: (N, 3) world, metres.  normals: (N, 3) unit shading
+    normals.  geometric_normals: (N, 3) unit, turned to the shading normal's side (ray offsets).
+    footprint: a texels.Footprint of the N texels, or None.  With it every shadow sample of a
+    soft light or emitter starts at its own stratified point of the texel's footprint (the same
+    rays per texel), so a texel holds the mean over its footprint as Cycles' bake does; a hard
+    light's one ray, and every ray without a footprint, starts at ``points``."""
 
-    points: (N, 3) world, metres.  normals: (N, 3) unit shading normals.
-    geometric_normals: (N, 3) unit, turned to the shading normal's side (ray offsets).
-    sun_visibility: {id(light): (N,) visibility} for suns shadowed by a shadow
-    map instead of rays (one unshadowed sample, times that visibility).
-    footprint: a texels.Footprint of the N texels, or None.  With it every shadow
-    sample of a soft light or emitter starts at its own stratified point of the
-    texel's footprint (the same rays per texel), so a texel holds the mean over its
-    footprint as Cycles' bake does; a hard light's one ray, and every ray without a
-    footprint, starts at ``points``.
-    pick_lights: None, or about how many of the lights each point traces where lights take
-    fewer than ADAPTIVE_FROM samples (gather hits): each light is traced at a point with
-    probability p = K x its share of a cheap unshadowed estimate (_light_share), at least
-    PICK_FLOOR, and weighted 1 / p, so the sum stays unbiased (Shirley, Wang & Zimmerman 1996).
+    points: np.ndarray
+    normals: np.ndarray
+    geometric_normals: np.ndarray
+    footprint: object = None
 
-    Texels are cut into chunks that run on every core at once (numpy and
-    embreex both release the GIL); inside a chunk all samples of one light go
-    to embree as one batch.  Each chunk has its own random stream, so the
-    result does not depend on the thread count.
+
+@dataclass
+class LightSources:
+    """What lights the receivers: lights (LightSnapshot list), emitters (an EmitterSet or None)
+    and sun_visibility: {id(light): (N,) visibility} for suns shadowed by a shadow map instead
+    of rays (one unshadowed sample, times that visibility), or None."""
+
+    lights: list
+    emitters: EmitterSet | None = None
+    sun_visibility: dict | None = None
+
+
+@dataclass
+class DirectOptions:
+    """How direct_light runs: progress(fraction) and cancelled() callables, and pick_lights:
+    None, or about how many of the lights each point traces where lights take fewer than
+    ADAPTIVE_FROM samples (gather hits): each light is traced at a point with probability
+    p = K x its share of a cheap unshadowed estimate (_light_share), at least PICK_FLOOR, and
+    weighted 1 / p, so the sum stays unbiased (Shirley, Wang & Zimmerman 1996)."""
+
+    progress: object = None
+    cancelled: object = None
+    pick_lights: float | None = None
+
+
+def direct_light(tracer, receivers: Receivers, sources: LightSources, settings, rng,
+                 options: DirectOptions | None = None) -> np.ndarray:
+    """E / pi at each receiver from every light and emissive triangle: (N, 3) float32, or
+    None if ``options.cancelled()`` turns true.
+
+    settings: the shadow and emissive rays per texel (BakeSettings.shadow_samples,
+    emissive_samples).  Texels are cut into chunks that run on every core at once (numpy and
+    embreex both release the GIL); inside a chunk all samples of one light go to embree as one
+    batch.  Each chunk has its own random stream, so the result does not depend on the
+    thread count.
     """
+    options = options or DirectOptions()
+    points, lights, emitters = receivers.points, sources.lights, sources.emitters
+    progress, cancelled = options.progress, options.cancelled
     n = len(points)
     result = np.zeros((n, 3), np.float32)
-    sun_visibility = sun_visibility or {}
+    sun_visibility = sources.sun_visibility or {}
     jobs = [(light, 1 if id(light) in sun_visibility else light_sample_count(light, settings)) for light in lights]
     if emitters is not None and len(emitters):
         jobs.append((emitters, max(1, settings.emissive_samples)))
@@ -384,8 +413,8 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
     chunk = int(np.clip(RAYS_PER_BATCH // most, 256, TEXELS_PER_CHUNK))
     starts = list(range(0, n, chunk))
     seeds = rng.integers(0, 2**63 - 1, size=len(starts))
-    work = DirectWork(tracer, points, normals, geometric_normals, jobs, emitters, sun_visibility, footprint,
-                      pick_lights)
+    work = DirectWork(tracer, points, receivers.normals, receivers.geometric_normals, jobs, emitters,
+                      sun_visibility, receivers.footprint, options.pick_lights)
     total_work = sum(s for _, s in jobs) * n
     done = [0]
     lock = threading.Lock()

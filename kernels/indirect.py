@@ -422,7 +422,8 @@ class GatherHits:
         at = (y, ny) if isinstance(traced, slice) else (y[traced], ny[traced])
         if len(at[0]):
             e[traced] += np.pi * direct.direct_light(
-                scene.tracer, at[0], at[1], at[1], scene.lights, scene.emitters if scene.emitters_exact else None,
-                self.hit_settings, self.rng, pick_lights=HIT_LIGHTS)
+                scene.tracer, direct.Receivers(at[0], at[1], at[1]),
+                direct.LightSources(scene.lights, scene.emitters if scene.emitters_exact else None),
+                self.hit_settings, self.rng, direct.DirectOptions(pick_lights=HIT_LIGHTS))
         stats["direct rays at hits"] += scene.tracer.ray_count - rays_before
         stats["phase_seconds"]["direct at gather hits"] += time.perf_counter() - clock

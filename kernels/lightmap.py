@@ -518,9 +518,10 @@ def direct_pass(run: BakeRun, scene: BakeScene, found: BakeTexels) -> DirectPass
         phases.begin("direct")
     rays_before = scene.tracer.ray_count
     t0 = time.perf_counter()
-    light = direct.direct_light(scene.tracer, found.points, found.normals, found.geo, scene.lights, emitters,
-                                settings, run.rng, progress=phases.report, cancelled=run.cancelled,
-                                sun_visibility=sun_maps, footprint=found.footprints)
+    light = direct.direct_light(scene.tracer,
+                                direct.Receivers(found.points, found.normals, found.geo, found.footprints),
+                                direct.LightSources(scene.lights, emitters, sun_maps), settings, run.rng,
+                                direct.DirectOptions(phases.report, run.cancelled))
     seconds = time.perf_counter() - t0
     if light is None:
         raise Cancelled()

@@ -29,6 +29,7 @@ imports bpy.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from dataclasses import dataclass
@@ -297,20 +298,25 @@ def practical_splits(near: float, far: float, count: int, lam: float = 0.75) -> 
     return d
 
 
-def fit_cascades(
-    points,
-    focus,
-    view_dir,
-    sun_dir,
-    count: int = 4,
-    resolution: int = 1024,
-    lam: float = 0.75,
-    margin_texels: float = 2.0,
-) -> list[LightSpace]:
+@dataclass
+class CascadeSettings:
+    """fit_cascades' knobs: how many cascades, their map resolution (texels a side), the
+    practical split's blend lam of logarithmic and uniform splits (practical_splits) and the
+    spare texels on each side of a cascade's window."""
+
+    count: int = 4
+    resolution: int = 1024
+    lam: float = 0.75
+    margin_texels: float = 2.0
+
+
+def fit_cascades(points, focus, view_dir, sun_dir, settings: CascadeSettings | None = None,
+                 **options) -> list[LightSpace]:
     """One sun light space per slice of the view, near to far.
 
     points: (N, 3) world, metres (receivers and casters). focus: (3,) the
-    viewer's position; view_dir: (3,) its forward direction. The view range
+    viewer's position; view_dir: (3,) its forward direction. settings: a
+    CascadeSettings; options: any of its fields by name, over it. The view range
     [near, far] spans the distances along view_dir of the points in front of
     the viewer (near floored at far/1000), split by
     practical_splits(near, far, count, lam). Points behind the viewer belong to
@@ -323,6 +329,8 @@ def fit_cascades(
     caster in front of a cascade's near plane is stored at depth 0 and still
     shadows it (z-range clamping, "pancaking").
     """
+    settings = dataclasses.replace(settings or CascadeSettings(), **options)
+    count, resolution, lam, margin_texels = settings.count, settings.resolution, settings.lam, settings.margin_texels
     pts = _as_points(points)
     resolution = int(resolution)
     if resolution < 1:
@@ -336,19 +344,7 @@ def fit_cascades(
     rotation = sun_basis(sun_dir)
     matrix = _light_matrix(rotation)
 
-    distance = (pts - focus) @ view
-    # Points behind the viewer only cast: they get no slice, but they still
-    # set caster_near below. If every point is behind, slice them all.
-    seen = distance > 0
-    if not seen.any():
-        seen[:] = True
-    far = max(float(distance[seen].max()), 1e-6)
-    near = max(float(distance[seen].min()), far * 1e-3)
-    if far <= near:
-        far = near * (1.0 + 1e-6) + 1e-9
-    splits = practical_splits(near, far, count, lam)
-    slice_index = np.clip(np.searchsorted(splits[1:-1], distance, side="right"), 0, count - 1)
-    slice_index[~seen] = -1
+    splits, slice_index = _view_slices(pts, focus, view, count, lam)
 
     light = pts @ rotation.T
     all_span = float((light[:, :2].max(axis=0) - light[:, :2].min(axis=0)).max())
@@ -380,6 +376,25 @@ def fit_cascades(
             )
         )
     return cascades
+
+
+def _view_slices(pts: np.ndarray, focus: np.ndarray, view: np.ndarray, count: int, lam: float):
+    """fit_cascades' split distances (count + 1,) along the unit ``view`` from ``focus``, and each
+    point's slice (N,) int, -1 for a point behind the viewer (practical_splits)."""
+    distance = (pts - focus) @ view
+    # Points behind the viewer only cast: they get no slice, but they still
+    # set caster_near. If every point is behind, slice them all.
+    seen = distance > 0
+    if not seen.any():
+        seen[:] = True
+    far = max(float(distance[seen].max()), 1e-6)
+    near = max(float(distance[seen].min()), far * 1e-3)
+    if far <= near:
+        far = near * (1.0 + 1e-6) + 1e-9
+    splits = practical_splits(near, far, count, lam)
+    slice_index = np.clip(np.searchsorted(splits[1:-1], distance, side="right"), 0, count - 1)
+    slice_index[~seen] = -1
+    return splits, slice_index
 
 
 def select_cascade(points, cascades: Sequence[LightSpace], margin_texels: float = 2.0) -> np.ndarray:
@@ -892,75 +907,92 @@ def pcf_visibility(
 # ---------------------------------------------------------------------------
 
 
-def shadow_visibility(
-    method: str,
-    depth_map,
-    receiver_uv,
-    receiver_depth,
-    *,
-    prefilter: str = "box",
-    radius: float = 1,
-    precision: str = "fp32",
-    level=None,
-    c: float | None = None,
-    c_pos: float | None = None,
-    c_neg: float | None = None,
-    min_var: float | None = None,
-    bleed: float = 0.0,
-    darkening: float = 1.0,
-    bias: float | None = None,
-    taps: int = 16,
-    rotate: bool = True,
-) -> np.ndarray:
+@dataclass
+class FilterSettings:
+    """How ``shadow_visibility`` filters a map.
+
+    prefilter / radius: moment prefilter ('none', 'box', 'gaussian') and its half-width in
+    texels; for PCF, radius is the Poisson disk's radius (taps samples, rotated per receiver
+    with ``rotate``).  precision: 'fp32' or 'fp16' moment storage; exponents are clamped to it.
+    level: sample a box mip chain of the prefiltered map at this level.  c (ESM), c_pos / c_neg
+    (EVSM): exponents; None picks 80 / 40 / 5 or the precision's limit.  min_var: variance
+    floor (None: per method and precision).  bleed: light-bleeding reduction (VSM, EVSM).
+    darkening: ESM contact-leak power.  bias: depth01 bias, scalar or (N,) (PCF 1e-3, else 0).
+    """
+
+    prefilter: str = "box"
+    radius: float = 1
+    precision: str = "fp32"
+    level: float | None = None
+    c: float | None = None
+    c_pos: float | None = None
+    c_neg: float | None = None
+    min_var: float | None = None
+    bleed: float = 0.0
+    darkening: float = 1.0
+    bias: float | np.ndarray | None = None
+    taps: int = 16
+    rotate: bool = True
+
+
+def shadow_visibility(method: str, depth_map, receiver_uv, receiver_depth, settings: FilterSettings | None = None,
+                      **options) -> np.ndarray:
     """Sun visibility of receivers from one shadow map, (N,) float32 in [0, 1].
 
     method: 'pcf', 'vsm', 'esm', 'esm-log', 'evsm2' or 'evsm4'.
     depth_map: (H, W) linear depth in [0, 1] (render_depth).
     receiver_uv: (N, 2) map coordinates; receiver_depth: (N,) depth01.
-    prefilter / radius: moment prefilter ('none', 'box', 'gaussian') and its
-        half-width in texels; for PCF, radius is the Poisson disk's radius.
-    precision: 'fp32' or 'fp16' moment storage; exponents are clamped to it.
-    level: sample a box mip chain of the prefiltered map at this level.
-    c (ESM), c_pos / c_neg (EVSM): exponents; None picks 80 / 40 / 5 or the
-        precision's limit. min_var: variance floor (None: per method and
-        precision). bleed: light-bleeding reduction (VSM, EVSM).
-        darkening: ESM contact-leak power. bias: depth01 bias, scalar or (N,)
-        (PCF 1e-3, else 0).
+    settings: a FilterSettings; options: any of its fields by name, over it
+    (``shadow_visibility("esm", depth, uv, d, c=80.0)``).
     """
-    family = _family(method)
+    s = dataclasses.replace(settings or FilterSettings(), **options)
+    _family(method)
     if method not in METHODS:
         raise ValueError(f"unknown shadow method {method!r}; expected one of {METHODS}")
-    dtype = _storage_dtype(precision)
+    _storage_dtype(s.precision)  # a bad precision fails here, for every method
     depth = np.asarray(depth_map)
     if depth.ndim != 2 or depth.size == 0:
         raise ValueError(f"expected an (H, W) depth map, got shape {depth.shape}")
     if not np.isfinite(depth).all():
         raise ValueError("depth map must be finite")
-    bias = (1e-3 if method == "pcf" else 0.0) if bias is None else np.asarray(bias, dtype=np.float64)
+    bias = (1e-3 if method == "pcf" else 0.0) if s.bias is None else np.asarray(s.bias, dtype=np.float64)
     if method == "pcf":
-        return pcf_visibility(depth, receiver_uv, receiver_depth, radius=float(radius), taps=taps, bias=bias, rotate=rotate)
-    receiver_depth = np.asarray(receiver_depth, dtype=np.float64) - bias
+        return pcf_visibility(depth, receiver_uv, receiver_depth, radius=float(s.radius), taps=s.taps, bias=bias,
+                              rotate=s.rotate)
+    return _moment_visibility(method, depth, receiver_uv, np.asarray(receiver_depth, dtype=np.float64) - bias, s)
+
+
+def _moment_visibility(method: str, depth: np.ndarray, receiver_uv, receiver_depth: np.ndarray,
+                       s: FilterSettings) -> np.ndarray:
+    """``shadow_visibility`` of the moment methods (VSM, ESM, log-space ESM, EVSM), receiver
+    depths already biased: the map's moments, prefiltered (and mipmapped), then each method's test."""
+    family, precision, level = _family(method), s.precision, s.level
 
     def filtered(image, log_c=None):
-        image = prefilter_map(image, prefilter, radius, log_c)
+        image = prefilter_map(image, s.prefilter, s.radius, log_c)
         return build_mips(image, log_c) if level is not None else image
 
+    min_var = s.min_var
     if min_var is None and family in ("vsm", "evsm"):
         min_var = DEFAULT_MIN_VARIANCE[(family, precision)]
     if method == "vsm":
-        return vsm_visibility(filtered(vsm_moments(depth, precision)), receiver_uv, receiver_depth, min_var, bleed, level)
+        return vsm_visibility(filtered(vsm_moments(depth, precision)), receiver_uv, receiver_depth, min_var,
+                              s.bleed, level)
     if method == "esm":
-        c = _default_exponent("esm", "esm", precision) if c is None else clamp_exponent("esm", c, precision)
-        return esm_visibility(filtered(esm_moments(depth, c, precision)), receiver_uv, receiver_depth, c, darkening, level)
+        c = _default_exponent("esm", "esm", precision) if s.c is None else clamp_exponent("esm", s.c, precision)
+        return esm_visibility(filtered(esm_moments(depth, c, precision)), receiver_uv, receiver_depth, c,
+                              s.darkening, level)
     if method == "esm-log":
-        c = DEFAULT_EXPONENTS["esm-log"] if c is None else clamp_exponent("esm-log", c, precision)
-        log_map = filtered(np.clip(depth, 0.0, 1.0).astype(dtype), log_c=c)
-        return esm_log_visibility(log_map, receiver_uv, receiver_depth, c, darkening, level)
-    c_pos = _default_exponent("evsm_pos", "evsm", precision) if c_pos is None else clamp_exponent(method, c_pos, precision)
-    c_neg = _default_exponent("evsm_neg", "evsm", precision) if c_neg is None else clamp_exponent(method, c_neg, precision)
+        c = DEFAULT_EXPONENTS["esm-log"] if s.c is None else clamp_exponent("esm-log", s.c, precision)
+        log_map = filtered(np.clip(depth, 0.0, 1.0).astype(_storage_dtype(precision)), log_c=c)
+        return esm_log_visibility(log_map, receiver_uv, receiver_depth, c, s.darkening, level)
+    c_pos = (_default_exponent("evsm_pos", "evsm", precision) if s.c_pos is None
+             else clamp_exponent(method, s.c_pos, precision))
+    c_neg = (_default_exponent("evsm_neg", "evsm", precision) if s.c_neg is None
+             else clamp_exponent(method, s.c_neg, precision))
     channels = 4 if method == "evsm4" else 2
     moments = filtered(evsm_moments(depth, c_pos, c_neg, precision, channels))
-    return evsm_visibility(moments, receiver_uv, receiver_depth, c_pos, c_neg, min_var, bleed, level)
+    return evsm_visibility(moments, receiver_uv, receiver_depth, c_pos, c_neg, min_var, s.bleed, level)
 
 
 # ---------------------------------------------------------------------------

@@ -21,8 +21,9 @@ def bake_points(lights, points, normals, tracer=None, samples=1024, emitters=Non
     normals = np.asarray(normals, float)
     normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     settings = BakeSettings(shadow_samples=samples, emissive_samples=samples)
-    return direct.direct_light(tracer or far_away_triangle(), points, normals, normals, lights, emitters,
-                               settings, np.random.default_rng(3)).astype(np.float64)
+    return direct.direct_light(tracer or far_away_triangle(), direct.Receivers(points, normals, normals),
+                               direct.LightSources(lights, emitters), settings,
+                               np.random.default_rng(3)).astype(np.float64)
 
 
 def test_point_light_irradiance_falls_off_with_inverse_square_and_cosine():
@@ -215,18 +216,18 @@ def test_texel_straddling_a_sharp_shadow_edge_reads_the_lit_fraction_of_its_foot
                     np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [7, 8, 9]]))
     sun = LightSnapshot("s", "SUN", np.ones(3), direction=-UP, sun_angle=2e-4)
     settings = BakeSettings(shadow_samples=256)
-    spread = direct.direct_light(tracer, points, normals, normals, [sun], None, settings,
-                                 np.random.default_rng(1), footprint=footprint)[:, 0] * np.pi
-    centre = direct.direct_light(tracer, points, normals, normals, [sun], None, settings,
-                                 np.random.default_rng(1))[:, 0] * np.pi
+    spread = direct.direct_light(tracer, direct.Receivers(points, normals, normals, footprint),
+                                 direct.LightSources([sun]), settings, np.random.default_rng(1))[:, 0] * np.pi
+    centre = direct.direct_light(tracer, direct.Receivers(points, normals, normals), direct.LightSources([sun]),
+                                 settings, np.random.default_rng(1))[:, 0] * np.pi
     column, row = cover.texel % 8, cover.texel // 8
     assert np.all(spread[column <= 2] == 0) and np.allclose(spread[column >= 4], 1, rtol=1e-5)
     # The texel on the quad's diagonal averages its own triangle's half only, as Cycles' does.
     assert np.allclose(spread[(column == 3) & (row != 3)], 0.7, atol=0.02)
     assert np.allclose(centre[column == 3], 1, rtol=1e-5)
     hard = LightSnapshot("h", "SUN", np.ones(3), direction=-UP)
-    one_ray = direct.direct_light(tracer, points, normals, normals, [hard], None, settings,
-                                  np.random.default_rng(1), footprint=footprint)[:, 0] * np.pi
+    one_ray = direct.direct_light(tracer, direct.Receivers(points, normals, normals, footprint),
+                                  direct.LightSources([hard]), settings, np.random.default_rng(1))[:, 0] * np.pi
     assert np.allclose(one_ray[column == 3], 1, rtol=1e-5)
 
 
@@ -242,8 +243,9 @@ def test_ceiling_texel_half_over_a_flush_lamp_reads_half_its_radiance():
     tris = lamp[[[0, 1, 2], [0, 2, 3]]]
     tracer = Tracer(np.concatenate([tris.reshape(-1, 3), world.reshape(-1, 3)]), np.arange(12).reshape(4, 3))
     emitters = direct.EmitterSet(tris, np.ones((2, 3)), np.arange(2), traced=True)
-    value = direct.direct_light(tracer, points, normals, normals, [], emitters, BakeSettings(emissive_samples=256),
-                                np.random.default_rng(2), footprint=footprint)[:, 0]
+    value = direct.direct_light(tracer, direct.Receivers(points, normals, normals, footprint),
+                                direct.LightSources([], emitters), BakeSettings(emissive_samples=256),
+                                np.random.default_rng(2))[:, 0]
     column, row = cover.texel % 8, cover.texel // 8
     inner = (row >= 1) & (row <= 6) & (row != column)  # away from the lamp's far edges and the diagonal
     assert np.all(value[column <= 2] < 0.01)
@@ -299,14 +301,14 @@ def test_adaptive_shadow_rays_stop_where_lit_or_shadowed_and_keep_the_penumbra_m
     points = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
     normals = np.tile(UP, (len(x), 1))
     settings = BakeSettings(shadow_samples=128)
-    adaptive = direct.direct_light(tracer, points, normals, normals, [light], None, settings,
-                                   np.random.default_rng(5)).astype(np.float64)[:, 0]
+    adaptive = direct.direct_light(tracer, direct.Receivers(points, normals, normals), direct.LightSources([light]),
+                                   settings, np.random.default_rng(5)).astype(np.float64)[:, 0]
     adaptive_rays = tracer.ray_count
     every = direct.ADAPTIVE_FROM
     try:
         direct.ADAPTIVE_FROM = 1 << 30
-        full = direct.direct_light(tracer, points, normals, normals, [light], None, settings,
-                                   np.random.default_rng(5)).astype(np.float64)[:, 0]
+        full = direct.direct_light(tracer, direct.Receivers(points, normals, normals), direct.LightSources([light]),
+                                   settings, np.random.default_rng(5)).astype(np.float64)[:, 0]
     finally:
         direct.ADAPTIVE_FROM = every
     full_rays = tracer.ray_count - adaptive_rays
@@ -399,18 +401,19 @@ def test_gather_hits_that_pick_their_lights_keep_the_mean_with_a_third_of_the_ra
               for i, (px, py, pz, power) in enumerate(placed)]
     settings = BakeSettings(shadow_samples=1)
     before = tracer.ray_count
-    every = direct.direct_light(tracer, points, normals, normals, lights, None, settings,
-                                np.random.default_rng(0))[:, 0].astype(np.float64)
+    every = direct.direct_light(tracer, direct.Receivers(points, normals, normals), direct.LightSources(lights),
+                                settings, np.random.default_rng(0))[:, 0].astype(np.float64)
     every_rays = tracer.ray_count - before
     before = tracer.ray_count
-    draws = np.stack([direct.direct_light(tracer, points, normals, normals, lights, None, settings,
-                                          np.random.default_rng(seed), pick_lights=3)[:, 0]
+    draws = np.stack([direct.direct_light(tracer, direct.Receivers(points, normals, normals),
+                                          direct.LightSources(lights), settings, np.random.default_rng(seed),
+                                          direct.DirectOptions(pick_lights=3))[:, 0]
                       for seed in range(400)]).astype(np.float64)
     picked_rays = (tracer.ray_count - before) / len(draws)
     assert np.isfinite(draws).all() and draws.min() >= 0.0
     # The wall matters: it hides 8.5-46% of every point's light.
-    open_sky = direct.direct_light(far_away_triangle(), points, normals, normals, lights, None, settings,
-                                   np.random.default_rng(0))[:, 0].astype(np.float64)
+    open_sky = direct.direct_light(far_away_triangle(), direct.Receivers(points, normals, normals),
+                                   direct.LightSources(lights), settings, np.random.default_rng(0))[:, 0].astype(np.float64)
     assert every.min() > 0 and (every < 0.95 * open_sky).all()
     mean = draws.mean(axis=0)
     assert mean.sum() == pytest.approx(every.sum(), rel=0.01)

@@ -171,8 +171,8 @@ def test_emissive_room_holds_le_1_minus_rho_n_plus_1_over_1_minus_rho(bounces, t
     size = np.array([4.0, 3.0, 2.5])
     inner = np.sort(np.minimum(points, size - points), axis=1)[:, 1] > 0.4
     sample = np.flatnonzero(inner)[::10]
-    direct_value = direct.direct_light(tracer, points[sample], normals[sample], normals[sample], [], emitters,
-                                       BakeSettings(emissive_samples=256), rng)
+    direct_value = direct.direct_light(tracer, direct.Receivers(points[sample], normals[sample], normals[sample]),
+                                       direct.LightSources([], emitters), BakeSettings(emissive_samples=256), rng)
     total = direct_value + value[sample]
     assert total.mean() == pytest.approx(le * (1 - rho ** (bounces + 1)) / (1 - rho), rel=0.03)
 
