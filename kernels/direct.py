@@ -752,7 +752,8 @@ def _light_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) 
 
 
 def _sun_samples(tracer, origin, nrm, light: LightSnapshot, u) -> ShadowSamples:
-    """A sun's samples: its direction, or uniform directions in its disc's cone."""
+    """A sun's samples: its direction, or uniform directions in its disc's cone (solid-angle pdf,
+    PBRT 3rd ed. 13.6)."""
     f32 = np.float32
     to_sun = -np.asarray(light.direction, np.float32)
     if light.sun_angle > 0:
@@ -767,8 +768,8 @@ def _sun_samples(tracer, origin, nrm, light: LightSnapshot, u) -> ShadowSamples:
 
 
 def _point_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) -> ShadowSamples:
-    """A point or spot light's samples: its centre, its sphere's cone of directions, or (Soft
-    Falloff) its disk facing the point, sampled by area."""
+    """A point or spot light's samples: its centre, its sphere's cone of directions (PBRT 3rd ed.
+    14.2), or (Soft Falloff) its disk facing the point, sampled by area (Shirley & Chiu's map)."""
     f32 = np.float32
     power = np.asarray(light.power, np.float64)
     o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
@@ -817,7 +818,8 @@ def _point_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) 
 
 
 def _area_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) -> ShadowSamples:
-    """An area light's samples, uniform by area: one-sided, emitting along its direction."""
+    """An area light's samples, uniform by area (area pdf, PBRT 3rd ed. 14.2): one-sided,
+    emitting along its direction (Cycles' intern/cycles/kernel/light/area.h)."""
     f32 = np.float32
     o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
     x = sample_area_light(light, u)

@@ -225,8 +225,7 @@ class LightmapLookup:
 def sun_shadow_method(settings: BakeSettings, sun, texels: int) -> str:
     """How a bake shadows one sun: ``settings.sun_shadows``, or for "auto" the shadow map
     (AUTO_MAP) where the sun's shadow rays (texels x rays per texel) would cost more than
-    rendering and filtering the map (MAP_COST_IN_RAYS x its texels), rays otherwise.  On the
-    tradeoff bench's rooms (16k-46k texels) rays took 0.1-0.5 s where the map took 2.0-2.2 s."""
+    rendering and filtering the map (MAP_COST_IN_RAYS x its texels), rays otherwise."""
     if settings.sun_shadows != "auto":
         return settings.sun_shadows
     rays = texels * direct.light_sample_count(sun, settings)
@@ -608,7 +607,10 @@ def finish_pages(scene: BakeScene, found: BakeTexels, light, transfer, settings:
 def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,
          layout_pages, progress=None, cancelled=None, sky=None, cache_dir: str | None = None,
          albedo_pages=None) -> BakeResult:
-    """Bake direct light into lightmap pages.
+    """Bake direct light (and with ``settings.bounces`` indirect, with ``sky`` sky light) into
+    lightmap pages.  The stages, in order: check the snapshots (bake_scene), build the ray scene,
+    place the texels (page_texels), light them (direct_pass, indirect_pass, sky_pass), then
+    dilate and stitch the pages (finish_pages).
 
     Each baked mesh carries ``lightmap_uv`` in [0, 1] of its ``page``;
     layout_pages: (width, height) per page, from ``layout``.

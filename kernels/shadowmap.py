@@ -327,7 +327,7 @@ def fit_cascades(points, focus, view_dir, sun_dir, settings: CascadeSettings | N
     inside, and snapped to whole texels. Its depth range covers its slice only
     (precision); depth rays start in front of every point (caster_near), so a
     caster in front of a cascade's near plane is stored at depth 0 and still
-    shadows it (z-range clamping, "pancaking").
+    shadows it (z-range clamping, "pancaking"; Zhang et al. 2006's parallel splits).
     """
     settings = dataclasses.replace(settings or CascadeSettings(), **options)
     count, resolution, lam, margin_texels = settings.count, settings.resolution, settings.lam, settings.margin_texels
@@ -965,7 +965,8 @@ def shadow_visibility(method: str, depth_map, receiver_uv, receiver_depth, setti
 def _moment_visibility(method: str, depth: np.ndarray, receiver_uv, receiver_depth: np.ndarray,
                        s: FilterSettings) -> np.ndarray:
     """``shadow_visibility`` of the moment methods (VSM, ESM, log-space ESM, EVSM), receiver
-    depths already biased: the map's moments, prefiltered (and mipmapped), then each method's test."""
+    depths already biased: the map's moments, prefiltered (and mipmapped), then each method's test
+    (Donnelly & Lauritzen 2006; Annen et al. 2008; Lauritzen & McCool 2008)."""
     family, precision, level = _family(method), s.precision, s.level
 
     def filtered(image, log_c=None):
