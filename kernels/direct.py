@@ -509,15 +509,16 @@ class DirectWork:
         share /= np.maximum(share.sum(axis=0), TINY)
         return {id(light): np.clip(self.pick_lights * share[j], PICK_FLOOR, 1.0) for j, light in enumerate(picked)}
 
-    def positions(self, at: ChunkPoints, rng, index, count, samples, rotation=None, first=0):
-        """Sample positions of the chunk's ``count`` texels ``index`` (local), or their sample
-        points alone for a hard light or without footprints: samples first..samples - 1 of
-        the footprint sequence, Cranley-Patterson rotated per texel by ``rotation``
-        (count, 2) (drawn here if None)."""
+    def positions(self, at: ChunkPoints, rng, index, samples, rotation=None, first=0):
+        """Sample positions of the chunk's texels ``index`` (local rows, or a slice of all), or
+        their sample points alone for a hard light or without footprints: samples
+        first..samples - 1 of the footprint sequence, Cranley-Patterson rotated per texel by
+        ``rotation`` (count, 2) (drawn here if None)."""
         points = at.origin32[index]
         if not (self.footprint is not None and samples > 1):
             return points
         if rotation is None:
+            count = len(at) if isinstance(index, slice) else len(index)
             rotation = rng.random((count, 2), np.float32)
         at_steps = (np.arange(first, samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(
             FOOTPRINT_SEQUENCE, np.float32)
@@ -576,7 +577,7 @@ class DirectWork:
         if samples >= ADAPTIVE_FROM:
             total[local] += self.adaptive(batch, rng, count, samples)
             return
-        value = batch.mean(self.positions(at, rng, index, count, samples), None, 0, samples)
+        value = batch.mean(self.positions(at, rng, index, samples), None, 0, samples)
         if weight is not None:
             value = value * weight[local][:, None]
         total[local] += value
@@ -588,10 +589,10 @@ class DirectWork:
         at, local = batch.at, batch.local
         first = samples // ADAPTIVE_SHARE
         turn = rng.random((count, 2), np.float32)
-        value, error = batch.mean_and_error(self.positions(at, rng, local, count, first, turn), None, 0, first)
+        value, error = batch.mean_and_error(self.positions(at, rng, local, first, turn), None, 0, first)
         more = np.flatnonzero(error > ADAPTIVE_ERROR)
         if len(more):
-            start = self.positions(at, rng, local[more], len(more), samples, turn[more], first)
+            start = self.positions(at, rng, local[more], samples, turn[more], first)
             rest = batch.mean(start, more, first, samples)
             value[more] = (first * value[more] + (samples - first) * rest) / samples
         return value

@@ -114,9 +114,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     phase names; stats also counts photons, cut nodes, clusters and rays.
     """
     s = resolve_settings(settings_dict)
-    scene = IndirectScene.of(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle,
-                             sky)
-    scene.lightmap_lookup, scene.albedo_lookup = lightmap_lookup, albedo_lookup
+    scene = IndirectScene(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle, sky,
+                          lightmap_lookup, albedo_lookup)
     n, bounces = len(scene.points), int(s["bounces"])
     stats = new_stats(s, n)
     result = np.zeros((n, 3), np.float32)
@@ -174,10 +173,11 @@ def new_stats(settings: dict, texels: int) -> dict:
 
 @dataclass
 class IndirectScene:
-    """indirect_light's inputs, checked: the tracer, the texels' points (N, 3) float64, unit
-    shading normals and unit geometric normals on their side, the lights with power, the
-    emitters, albedo (T, 3) float64 in [0, 1] per ray-scene triangle, the sky photon source and
-    the lightmap and albedo lookups (indirect_light's arguments)."""
+    """indirect_light's inputs (its arguments), checked and normalised on construction: the
+    tracer, the texels' points (N, 3) float64, unit shading normals and unit geometric normals
+    turned to their side (zero normals fall back to the geometric normal, then to +Z), the
+    lights with power, the emitters, albedo (T, 3) float64 in [0, 1] per ray-scene triangle,
+    the sky photon source and the lightmap and albedo lookups."""
 
     tracer: object
     points: np.ndarray
@@ -186,22 +186,21 @@ class IndirectScene:
     lights: list
     emitters: object
     albedo: np.ndarray
-    sky: object
+    sky: object = None
     lightmap_lookup: object = None
     albedo_lookup: object = None
 
-    @staticmethod
-    def of(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle, sky):
-        points = np.asarray(points, np.float64).reshape(-1, 3)
-        up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (len(points), 3))
-        geo = _unit(np.asarray(geometric_normals, np.float64).reshape(-1, 3), up)
-        nrm = _unit(np.asarray(normals, np.float64).reshape(-1, 3), geo)
-        geo = geo * np.where(np.einsum("ij,ij->i", geo, nrm, optimize=True) < 0, -1.0, 1.0)[:, None]
-        albedo = np.nan_to_num(np.clip(np.asarray(albedo_per_triangle, np.float64).reshape(-1, 3), 0.0, 1.0))
-        if len(albedo) != len(tracer.triangles):
-            raise BakeError(f"albedo has {len(albedo)} triangles, the ray scene {len(tracer.triangles)}")
-        active = [l for l in lights if np.max(l.power) > 0]
-        return IndirectScene(tracer, points, nrm, geo, active, emitters, albedo, sky)
+    def __post_init__(self):
+        self.points = np.asarray(self.points, np.float64).reshape(-1, 3)
+        up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (len(self.points), 3))
+        geo = _unit(np.asarray(self.geo, np.float64).reshape(-1, 3), up)
+        self.normals = _unit(np.asarray(self.normals, np.float64).reshape(-1, 3), geo)
+        self.geo = geo * np.where(np.einsum("ij,ij->i", geo, self.normals, optimize=True) < 0, -1.0, 1.0)[:, None]
+        albedo = np.nan_to_num(np.clip(np.asarray(self.albedo, np.float64).reshape(-1, 3), 0.0, 1.0))
+        if len(albedo) != len(self.tracer.triangles):
+            raise BakeError(f"albedo has {len(albedo)} triangles, the ray scene {len(self.tracer.triangles)}")
+        self.albedo = albedo
+        self.lights = [l for l in self.lights if np.max(l.power) > 0]
 
     @property
     def has_emitters(self) -> bool:
