@@ -14,11 +14,14 @@ of it that is not shadowed.
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 
+from .numerics import TINY
 from .raytrace import run_chunks
 from .scene import LightSnapshot
+from .texels import orthonormal_basis
 
 INV_PI = 1.0 / np.pi
 R2 = (0.7548776662466927, 0.5698402909980532)  # Roberts' R2 low-discrepancy sequence
@@ -38,18 +41,16 @@ ADAPTIVE_ERROR = 0.01
 # Lights with a closed form (emissive triangles, rectangular area lights of full spread, point
 # lights' spheres or Soft Falloff disks wholly above the horizon): the texel's unshadowed
 # irradiance is exact and its rays estimate only the shadowed fraction, sum(f V) / sum(f) over
-# the same samples (Heitz, Hill & McGuire 2018).  Where nothing shadows, that fraction is 1
-# with no noise.  Not within NEAR_FIELD footprints of a light (the closed form is the texel
-# centre's, the bake the footprint's mean), and only with ANALYTIC_RAYS samples or more per
-# polygon: a texel and polygon's closed form costs 0.5-0.7 us here (1.3-1.8 us where the
-# horizon clips it), about as much as 3-8 shadow rays.  Cornell box, preview's 128 emissive
-# rays: direct error against Cycles' Direct bake 0.0114 -> 0.0056 (best 98%) in 0.41 -> 0.21 s.
+# the same samples (Heitz, Hill & McGuire 2018), so where nothing shadows there is no noise.
+# Not within NEAR_FIELD footprints of a light (the closed form is the texel centre's, the bake
+# the footprint's mean), and only with ANALYTIC_RAYS samples or more per polygon, where the
+# closed form costs less than the rays it saves (docs/tuning-history.md).
 NEAR_FIELD = 4.0
 PICK_FLOOR = 0.1  # direct_light's pick_lights: the least chance a light is traced at a point
 ANALYTIC_RAYS = 8
 # Up to RANKED_TRIANGLES emissive triangles each take the R2 points in their own order (the
 # k-th sample on a triangle takes point k), so each is stratified alone, where every other
-# point of R2 is not: Cornell box, preview, direct error 0.0056 -> 0.0043.
+# point of R2 is not.
 RANKED_TRIANGLES = 16
 
 
@@ -104,13 +105,13 @@ def projected_solid_angle(points: np.ndarray, normals: np.ndarray, corners: np.n
 
 def _edge_sum(v: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Lambert's edge sum of polygons with corners v (m, P, S, 3) relative to the points, (m, P)."""
-    v = v / np.maximum(np.linalg.norm(v, axis=3, keepdims=True), 1e-300)
+    v = v / np.maximum(np.linalg.norm(v, axis=3, keepdims=True), TINY)
     v_next = np.roll(v, -1, axis=2)
     cross = np.cross(v, v_next)
     sin = np.linalg.norm(cross, axis=3)
     angle = np.arctan2(sin, np.einsum("mpsc,mpsc->mps", v, v_next, optimize=True))
     along = np.einsum("mpsc,mc->mps", cross, normals, optimize=True)
-    term = np.where(sin > 1e-12, angle / np.maximum(sin, 1e-300), 1.0) * along
+    term = np.where(sin > 1e-12, angle / np.maximum(sin, TINY), 1.0) * along
     return 0.5 * np.abs(term.sum(axis=2))
 
 
@@ -138,7 +139,7 @@ def unshadowed(light, points: np.ndarray, normals: np.ndarray, slack, samples: i
             sin_a = light.radius / np.sqrt(dist * dist + light.radius**2)
         else:
             sin_a = light.radius / np.maximum(dist, light.radius)
-        cos_t = np.einsum("mk,mk->m", to_light, normals, optimize=True) / np.maximum(dist, 1e-300)
+        cos_t = np.einsum("mk,mk->m", to_light, normals, optimize=True) / np.maximum(dist, TINY)
         radiance = np.asarray(light.power, np.float64) / (4 * np.pi**2 * light.radius**2)
         value = (np.pi * sin_a * sin_a * cos_t)[:, None] * radiance[None]
         value[(cos_t < sin_a) | (dist - light.radius <= reach)] = np.nan
@@ -161,7 +162,7 @@ def unshadowed(light, points: np.ndarray, normals: np.ndarray, slack, samples: i
     centre = corners.mean(axis=1)  # (P, 3)
     radius = np.linalg.norm(corners - centre[:, None], axis=2).max(axis=1)
     plane = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    plane /= np.maximum(np.linalg.norm(plane, axis=1, keepdims=True), 1e-300)
+    plane /= np.maximum(np.linalg.norm(plane, axis=1, keepdims=True), TINY)
     rel = points[:, None] - centre[None]
     dist = np.linalg.norm(rel, axis=2)
     gap = np.maximum(dist - radius[None], np.abs(np.einsum("mpc,pc->mp", rel, plane)))
@@ -176,21 +177,23 @@ def unshadowed(light, points: np.ndarray, normals: np.ndarray, slack, samples: i
     return value
 
 
-def _shadowed_fraction(f: np.ndarray, seen: np.ndarray, spread: bool):
+def _shadowed_fraction(f: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """sum(f V) / sum(f) over samples, (m, C) from unshadowed contributions f (S, m, C) and
-    visibility ``seen`` (S, m) (1 where no sample had a contribution: nothing to say
-    otherwise); with ``spread`` also its relative standard error (delta method), (m,)."""
+    visibility ``seen`` (S, m) (1 where no sample had a contribution: nothing to say otherwise)."""
     total = f.sum(axis=0)
     lit = (f * seen[..., None]).sum(axis=0)
-    fraction = np.where(total > 0, lit / np.maximum(total, 1e-300), 1.0)
-    if not spread:
-        return fraction
+    return np.where(total > 0, lit / np.maximum(total, TINY), 1.0)
+
+
+def _shadowed_fraction_and_error(f: np.ndarray, seen: np.ndarray):
+    """``_shadowed_fraction`` (m, C) and its relative standard error (delta method), (m,)."""
+    fraction = _shadowed_fraction(f, seen)
     samples = len(f)
     scalar_f, ratio = f.sum(axis=2), fraction.mean(axis=1)
     residual = scalar_f * (seen - ratio[None])
     mean = scalar_f.mean(axis=0)
-    error = np.sqrt((residual**2).sum(axis=0) / max(samples * (samples - 1), 1)) / np.maximum(mean, 1e-300)
-    return fraction, np.where((mean > 0) & (ratio > 0), error / np.maximum(ratio, 1e-300), 0.0)
+    error = np.sqrt((residual**2).sum(axis=0) / max(samples * (samples - 1), 1)) / np.maximum(mean, TINY)
+    return fraction, np.where((mean > 0) & (ratio > 0), error / np.maximum(ratio, TINY), 0.0)
 
 
 def sample_cone(axis: np.ndarray, cos_max, u: np.ndarray, basis=None) -> np.ndarray:
@@ -199,8 +202,6 @@ def sample_cone(axis: np.ndarray, cos_max, u: np.ndarray, basis=None) -> np.ndar
     u: (..., 2) in [0, 1); cos_max broadcasts against u[..., 0]; basis: the
     axis' two tangents when already known.  Returns (..., 3).
     """
-    from .texels import orthonormal_basis
-
     cos_t = 1.0 - u[..., 0] * (1.0 - cos_max)
     sin_t = np.sqrt(np.clip(1.0 - cos_t * cos_t, 0.0, None))
     phi = (2 * np.pi) * u[..., 1]
@@ -307,13 +308,13 @@ class EmitterSet:
         e2 = self.vertices[:, 2] - self.vertices[:, 0]
         cross = np.cross(e1, e2)
         self.area = 0.5 * np.linalg.norm(cross, axis=1)
-        self.normal = cross / np.maximum(2 * self.area, 1e-300)[:, None]
+        self.normal = cross / np.maximum(2 * self.area, TINY)[:, None]
         weight = self.area * self.radiance.mean(axis=1)
         self.power = float(np.pi * weight.sum())
         self.cdf = np.cumsum(weight)
         if len(self.cdf) and self.cdf[-1] > 0:
             self.cdf /= self.cdf[-1]
-        self.probability = weight / max(weight.sum(), 1e-300)
+        self.probability = weight / max(weight.sum(), TINY)
 
     def __len__(self):
         return len(self.area)
@@ -331,7 +332,7 @@ class EmitterSet:
 
     def area_pdf(self, index: np.ndarray) -> np.ndarray:
         """Area-measure pdf of light sampling at emitter triangles ``index``, 1/m^2."""
-        return self.probability[index] / np.maximum(self.area[index], 1e-300)
+        return self.probability[index] / np.maximum(self.area[index], TINY)
 
     def sample(self, u: np.ndarray, pick: np.ndarray):
         """Points (..., 3), normals (..., 3), radiance (..., 3) and area pdf (...) for u (..., 2),
@@ -342,38 +343,66 @@ class EmitterSet:
         b1 = u[..., 1] * su
         v = self.vertices[index].astype(u.dtype)
         points = v[..., 0, :] * b0[..., None] + v[..., 1, :] * b1[..., None] + v[..., 2, :] * (1 - b0 - b1)[..., None]
-        pdf = self.probability[index] / np.maximum(self.area[index], 1e-300)
+        pdf = self.probability[index] / np.maximum(self.area[index], TINY)
         return points, self.normal[index], self.radiance[index], pdf, self.triangle_ids[index]
 
 
-def direct_light(tracer, points, normals, geometric_normals, lights, emitters, settings, rng,
-                 progress=None, cancelled=None, sun_visibility=None, footprint=None,
-                 pick_lights=None) -> np.ndarray:
-    """E / pi at each texel from every light and emissive triangle: (N, 3) float32.
+@dataclass
+class Receivers:
+    """Points that receive light.  points: (N, 3) world, metres.  normals: (N, 3) unit shading
+    normals.  geometric_normals: (N, 3) unit, turned to the shading normal's side (ray offsets).
+    footprint: a texels.Footprint of the N texels, or None.  With it every shadow sample of a
+    soft light or emitter starts at its own stratified point of the texel's footprint (the same
+    rays per texel), so a texel holds the mean over its footprint as Cycles' bake does; a hard
+    light's one ray, and every ray without a footprint, starts at ``points``."""
 
-    points: (N, 3) world, metres.  normals: (N, 3) unit shading normals.
-    geometric_normals: (N, 3) unit, turned to the shading normal's side (ray offsets).
-    sun_visibility: {id(light): (N,) visibility} for suns shadowed by a shadow
-    map instead of rays (one unshadowed sample, times that visibility).
-    footprint: a texels.Footprint of the N texels, or None.  With it every shadow
-    sample of a soft light or emitter starts at its own stratified point of the
-    texel's footprint (the same rays per texel), so a texel holds the mean over its
-    footprint as Cycles' bake does; a hard light's one ray, and every ray without a
-    footprint, starts at ``points``.
-    pick_lights: None, or about how many of the lights each point traces where lights take
-    fewer than ADAPTIVE_FROM samples (gather hits): each light is traced at a point with
-    probability p = K x its share of a cheap unshadowed estimate (_light_share), at least
-    PICK_FLOOR, and weighted 1 / p, so the sum stays unbiased (Shirley, Wang & Zimmerman 1996).
+    points: np.ndarray
+    normals: np.ndarray
+    geometric_normals: np.ndarray
+    footprint: object = None
 
-    Texels are cut into chunks that run on every core at once (numpy and
-    embreex both release the GIL); inside a chunk all samples of one light go
-    to embree as one batch.  Each chunk has its own random stream, so the
-    result does not depend on the thread count.
+
+@dataclass
+class LightSources:
+    """What lights the receivers: lights (LightSnapshot list), emitters (an EmitterSet or None)
+    and sun_visibility: {id(light): (N,) visibility} for suns shadowed by a shadow map instead
+    of rays (one unshadowed sample, times that visibility), or None."""
+
+    lights: list
+    emitters: EmitterSet | None = None
+    sun_visibility: dict | None = None
+
+
+@dataclass
+class DirectOptions:
+    """How direct_light runs: progress(fraction) and cancelled() callables, and pick_lights:
+    None, or about how many of the lights each point traces where lights take fewer than
+    ADAPTIVE_FROM samples (gather hits): each light is traced at a point with probability
+    p = K x its share of a cheap unshadowed estimate (_light_share), at least PICK_FLOOR, and
+    weighted 1 / p, so the sum stays unbiased (Shirley, Wang & Zimmerman 1996)."""
+
+    progress: object = None
+    cancelled: object = None
+    pick_lights: float | None = None
+
+
+def direct_light(tracer, receivers: Receivers, sources: LightSources, settings, rng,
+                 options: DirectOptions | None = None) -> np.ndarray:
+    """E / pi at each receiver from every light and emissive triangle: (N, 3) float32, or
+    None if ``options.cancelled()`` turns true.
+
+    settings: the shadow and emissive rays per texel (BakeSettings.shadow_samples,
+    emissive_samples).  Texels are cut into chunks that run on every core at once (numpy and
+    embreex both release the GIL); inside a chunk all samples of one light go to embree as one
+    batch.  Each chunk has its own random stream, so the result does not depend on the
+    thread count.
     """
+    options = options or DirectOptions()
+    points, lights, emitters = receivers.points, sources.lights, sources.emitters
+    progress, cancelled = options.progress, options.cancelled
     n = len(points)
     result = np.zeros((n, 3), np.float32)
-    sun_visibility = sun_visibility or {}
-    spread = footprint is not None
+    sun_visibility = sources.sun_visibility or {}
     jobs = [(light, 1 if id(light) in sun_visibility else light_sample_count(light, settings)) for light in lights]
     if emitters is not None and len(emitters):
         jobs.append((emitters, max(1, settings.emissive_samples)))
@@ -384,132 +413,221 @@ def direct_light(tracer, points, normals, geometric_normals, lights, emitters, s
     chunk = int(np.clip(RAYS_PER_BATCH // most, 256, TEXELS_PER_CHUNK))
     starts = list(range(0, n, chunk))
     seeds = rng.integers(0, 2**63 - 1, size=len(starts))
+    work = DirectWork(tracer, points, receivers.normals, receivers.geometric_normals, jobs, emitters,
+                      sun_visibility, receivers.footprint, options.pick_lights)
     total_work = sum(s for _, s in jobs) * n
     done = [0]
     lock = threading.Lock()
     stop = [False]
 
-    def work(k):
+    def run(k):
         if stop[0] or (cancelled is not None and cancelled()):
             stop[0] = True
             return
-        sl = slice(starts[k], min(starts[k] + chunk, n))
-        local_rng = np.random.default_rng(seeds[k])
-        p = np.asarray(points[sl], np.float64)
-        nrm = np.asarray(normals[sl], np.float64)
-        lift = tracer.offset(p)[:, None].astype(np.float64)
-        origin = p + geometric_normals[sl] * lift
-        m = len(p)
-        origin32 = origin.astype(np.float32)
-        nrm32 = nrm.astype(np.float32)
-        total = np.zeros((m, 3), np.float64)
-        slack = None
-        if spread:
-            step = footprint.step[sl].astype(np.float64)
-            slack = 0.5 * (np.linalg.norm(step[:, 0], axis=1) + np.linalg.norm(step[:, 1], axis=1))
-            slack += np.linalg.norm(footprint.shift[sl], axis=1)
-        def positions(index, count, samples, rotation=None, first=0):
-            """Sample positions of the chunk's `count` texels `index` (local), or their sample
-            points alone for a hard light or without footprints: samples first..samples - 1 of
-            the footprint sequence, Cranley-Patterson rotated per texel by ``rotation``
-            (count, 2) (drawn here if None)."""
-            points = origin32[index]
-            if not (spread and samples > 1):
-                return points
-            if rotation is None:
-                rotation = local_rng.random((count, 2), np.float32)
-            at_steps = (np.arange(first, samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(
-                FOOTPRINT_SEQUENCE, np.float32)
-            v = np.mod(rotation[None] + at_steps[:, None, :], np.float32(1.0))
-            return footprint.sample(np.arange(sl.start, sl.stop)[index], points, v)
-
-        chance = None
-        if pick_lights is not None:
-            picked = [light for light, samples in jobs
-                      if light is not emitters and id(light) not in sun_visibility and samples < ADAPTIVE_FROM]
-            if len(picked) > pick_lights:
-                share = np.stack([_light_share(light, origin, nrm) for light in picked])
-                share /= np.maximum(share.sum(axis=0), 1e-300)
-                chance = {id(light): np.clip(pick_lights * share[j], PICK_FLOOR, 1.0)
-                          for j, light in enumerate(picked)}
-        for light, samples in jobs:
-            if id(light) in sun_visibility:
-                to_sun = -np.asarray(light.direction, np.float64)
-                cos_r = np.clip(nrm @ to_sun, 0, None) * sun_visibility[id(light)][sl]
-                total += cos_r[:, None] * np.asarray(light.power, np.float64)[None]
-                continue
-            weight = None  # 1 / the chance a picked light is traced at each point
-            if light is emitters:
-                index = slice(None)
-            else:
-                # Only texels the light can reach are sampled: the rest would be all inactive rays.
-                reach = may_reach(light, origin, nrm, slack)
-                if chance is not None and id(light) in chance:
-                    p_light = chance[id(light)]
-                    reach &= local_rng.random(m) < p_light
-                    weight = 1.0 / p_light
-                reach = np.nonzero(reach)[0]
-                if not len(reach):
-                    continue
-                index = slice(None) if len(reach) == m else reach
-            count = m if isinstance(index, slice) else len(index)
-            rotation = local_rng.random((count, 2), np.float32)
-            # (S, count, 2): the R2 sequence, Cranley-Patterson rotated per texel.
-            steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
-            u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
-            local = np.arange(m)[index]
-            pick = None
-            if light is emitters:
-                # Which emissive triangle each sample takes: a van der Corput sequence, rotated
-                # per texel, so the adaptive rays' first share picks the triangles in proportion.
-                pick = (np.mod(local_rng.random(count, np.float32)[None] + radical_inverse(samples)[:, None], 1.0)
-                        .astype(np.float32))
-                if len(emitters) <= RANKED_TRIANGLES:  # the k-th sample on a triangle takes R2's point k
-                    chosen = emitters.triangle(pick)[..., None]
-                    seen = np.cumsum(chosen == np.arange(len(emitters)), axis=0, dtype=np.int32)
-                    rank = np.take_along_axis(seen, chosen, axis=2).astype(np.float32) - np.float32(0.5)
-                    u = np.mod(rotation[None] + rank * np.asarray(R2, np.float32), np.float32(1.0))
-            analytic = unshadowed(light, p[local], nrm[local], None if slack is None else slack[local], samples)
-
-            def batch(at, rows, first, stop, spread_=False, light_=light, u_=u, pick_=pick, local_=local,
-                      analytic_=analytic):
-                """Samples first..stop - 1 of this light at its texels ``rows`` (None: all) from ``at``."""
-                rows = slice(None) if rows is None else rows
-                exact = None if analytic_ is None else analytic_[rows]
-                if light_ is emitters:
-                    return _emitter_batch(tracer, at, nrm32[local_[rows]], emitters, u_[first:stop, rows],
-                                          pick_[first:stop, rows], spread=spread_, analytic=exact)
-                return _light_batch(tracer, at, nrm32[local_[rows]], light_, u_[first:stop, rows], spread=spread_,
-                                    analytic=exact)
-
-            if samples >= ADAPTIVE_FROM:
-                # A first share of the samples; the rest only where its mean is not yet
-                # within ADAPTIVE_ERROR (penumbrae, large lights near the texel), the same
-                # sequence as all samples at once would take.
-                first = samples // ADAPTIVE_SHARE
-                turn = local_rng.random((count, 2), np.float32)
-                value, error = batch(positions(local, count, first, turn), None, 0, first, spread_=True)
-                more = np.flatnonzero(error > ADAPTIVE_ERROR)
-                if len(more):
-                    at = positions(local[more], len(more), samples, turn[more], first)
-                    rest = batch(at, more, first, samples)
-                    value[more] = (first * value[more] + (samples - first) * rest) / samples
-                total[local] += value
-                continue
-            value = batch(positions(index, count, samples), None, 0, samples)
-            if weight is not None:
-                value = value * weight[local][:, None]
-            total[local] += value
-        result[sl] = (total * INV_PI).astype(np.float32)
+        rows = slice(starts[k], min(starts[k] + chunk, n))
+        result[rows] = work.chunk(rows, np.random.default_rng(seeds[k]))
         with lock:
-            done[0] += m * sum(s for _, s in jobs)
+            done[0] += (rows.stop - rows.start) * sum(s for _, s in jobs)
             if progress is not None:
                 progress(done[0] / total_work)
 
-    run_chunks(work, len(starts), getattr(tracer, "threads", 1))
+    run_chunks(run, len(starts), getattr(tracer, "threads", 1))
     if stop[0]:
         return None
     return result
+
+
+@dataclass
+class ChunkPoints:
+    """One chunk of direct_light's texels: rows (a slice of them), points p and normals nrm
+    (m, 3) float64, ray origins lifted off the surface (float64 and float32), float32 normals,
+    and slack (m,) metres, how far the texels' footprints reach from their points (or None)."""
+
+    rows: slice
+    p: np.ndarray
+    nrm: np.ndarray
+    origin: np.ndarray
+    origin32: np.ndarray
+    nrm32: np.ndarray
+    slack: np.ndarray | None
+
+    def __len__(self):
+        return len(self.p)
+
+
+@dataclass
+class DirectWork:
+    """What one direct_light call lights, as its chunks read it: the tracer, the texels
+    (points, normals, geometric_normals, footprint), jobs [(light or the emitters, samples per
+    texel)], suns' shadow-map visibility and pick_lights (direct_light's arguments)."""
+
+    tracer: object
+    points: np.ndarray
+    normals: np.ndarray
+    geometric_normals: np.ndarray
+    jobs: list
+    emitters: EmitterSet | None
+    sun_visibility: dict
+    footprint: object
+    pick_lights: float | None
+
+    def chunk(self, rows: slice, rng) -> np.ndarray:
+        """E / pi (m, 3) float32 at the texels ``rows``; rng: the chunk's own random stream."""
+        at = self.chunk_points(rows)
+        total = np.zeros((len(at), 3), np.float64)
+        chance = self.pick_chances(at)
+        for light, samples in self.jobs:
+            if id(light) in self.sun_visibility:
+                to_sun = -np.asarray(light.direction, np.float64)
+                cos_r = np.clip(at.nrm @ to_sun, 0, None) * self.sun_visibility[id(light)][rows]
+                total += cos_r[:, None] * np.asarray(light.power, np.float64)[None]
+                continue
+            self.add_light(total, at, rng, light, samples, chance)
+        return (total * INV_PI).astype(np.float32)
+
+    def chunk_points(self, rows: slice) -> ChunkPoints:
+        p = np.asarray(self.points[rows], np.float64)
+        nrm = np.asarray(self.normals[rows], np.float64)
+        lift = self.tracer.offset(p)[:, None].astype(np.float64)
+        origin = p + self.geometric_normals[rows] * lift
+        slack = None
+        if self.footprint is not None:
+            step = self.footprint.step[rows].astype(np.float64)
+            slack = 0.5 * (np.linalg.norm(step[:, 0], axis=1) + np.linalg.norm(step[:, 1], axis=1))
+            slack += np.linalg.norm(self.footprint.shift[rows], axis=1)
+        return ChunkPoints(rows, p, nrm, origin, origin.astype(np.float32), nrm.astype(np.float32), slack)
+
+    def pick_chances(self, at: ChunkPoints):
+        """{id(light): (m,) chance it is traced at each point} with pick_lights, else None."""
+        if self.pick_lights is None:
+            return None
+        picked = [light for light, samples in self.jobs
+                  if light is not self.emitters and id(light) not in self.sun_visibility and samples < ADAPTIVE_FROM]
+        if len(picked) <= self.pick_lights:
+            return None
+        share = np.stack([_light_share(light, at.origin, at.nrm) for light in picked])
+        share /= np.maximum(share.sum(axis=0), TINY)
+        return {id(light): np.clip(self.pick_lights * share[j], PICK_FLOOR, 1.0) for j, light in enumerate(picked)}
+
+    def positions(self, at: ChunkPoints, rng, index, samples, rotation=None, first=0):
+        """Sample positions of the chunk's texels ``index`` (local rows, or a slice of all), or
+        their sample points alone for a hard light or without footprints: samples
+        first..samples - 1 of the footprint sequence, Cranley-Patterson rotated per texel by
+        ``rotation`` (count, 2) (drawn here if None)."""
+        points = at.origin32[index]
+        if not (self.footprint is not None and samples > 1):
+            return points
+        if rotation is None:
+            count = len(at) if isinstance(index, slice) else len(index)
+            rotation = rng.random((count, 2), np.float32)
+        at_steps = (np.arange(first, samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(
+            FOOTPRINT_SEQUENCE, np.float32)
+        v = np.mod(rotation[None] + at_steps[:, None, :], np.float32(1.0))
+        return self.footprint.sample(np.arange(at.rows.start, at.rows.stop)[index], points, v)
+
+    def reached(self, at: ChunkPoints, rng, light, chance):
+        """The texels a light samples: (index, weight), index a slice or local rows, weight
+        1 / the chance a picked light is traced at each texel (None: not picked); None where
+        the light reaches no texel (its rays would all be inactive)."""
+        if light is self.emitters:
+            return slice(None), None
+        weight = None
+        reach = may_reach(light, at.origin, at.nrm, at.slack)
+        if chance is not None and id(light) in chance:
+            p_light = chance[id(light)]
+            reach &= rng.random(len(at)) < p_light
+            weight = 1.0 / p_light
+        reach = np.nonzero(reach)[0]
+        if not len(reach):
+            return None
+        return (slice(None) if len(reach) == len(at) else reach), weight
+
+    def sample_sequence(self, rng, light, count, samples):
+        """(u (S, count, 2), pick (S, count) or None): the R2 sequence, Cranley-Patterson rotated
+        per texel, and for the emitters which triangle each sample takes."""
+        rotation = rng.random((count, 2), np.float32)
+        steps = ((np.arange(samples, dtype=np.float32) + 0.5)[:, None] * np.asarray(R2, np.float32))
+        u = np.mod(rotation[None] + steps[:, None, :], np.float32(1.0))
+        if light is not self.emitters:
+            return u, None
+        # Which emissive triangle each sample takes: a van der Corput sequence, rotated per
+        # texel, so the adaptive rays' first share picks the triangles in proportion.
+        pick = (np.mod(rng.random(count, np.float32)[None] + radical_inverse(samples)[:, None], 1.0)
+                .astype(np.float32))
+        emitters = self.emitters
+        if len(emitters) <= RANKED_TRIANGLES:  # the k-th sample on a triangle takes R2's point k
+            chosen = emitters.triangle(pick)[..., None]
+            seen = np.cumsum(chosen == np.arange(len(emitters)), axis=0, dtype=np.int32)
+            rank = np.take_along_axis(seen, chosen, axis=2).astype(np.float32) - np.float32(0.5)
+            u = np.mod(rotation[None] + rank * np.asarray(R2, np.float32), np.float32(1.0))
+        return u, pick
+
+    def add_light(self, total, at: ChunkPoints, rng, light, samples, chance):
+        """Add one light's (or the emitters') irradiance at the chunk's texels to ``total`` (m, 3)."""
+        reached = self.reached(at, rng, light, chance)
+        if reached is None:
+            return
+        index, weight = reached
+        count = len(at) if isinstance(index, slice) else len(index)
+        u, pick = self.sample_sequence(rng, light, count, samples)
+        local = np.arange(len(at))[index]
+        analytic = unshadowed(light, at.p[local], at.nrm[local], None if at.slack is None else at.slack[local],
+                              samples)
+        batch = LightBatch(self, at, light, u, pick, local, analytic)
+        if samples >= ADAPTIVE_FROM:
+            total[local] += self.adaptive(batch, rng, count, samples)
+            return
+        value = batch.mean(self.positions(at, rng, index, samples), None, 0, samples)
+        if weight is not None:
+            value = value * weight[local][:, None]
+        total[local] += value
+
+    def adaptive(self, batch: LightBatch, rng, count, samples):
+        """A first share of the samples; the rest only where its mean is not yet within
+        ADAPTIVE_ERROR (penumbrae, large lights near the texel), the same sequence as all
+        samples at once would take."""
+        at, local = batch.at, batch.local
+        first = samples // ADAPTIVE_SHARE
+        turn = rng.random((count, 2), np.float32)
+        value, error = batch.mean_and_error(self.positions(at, rng, local, first, turn), None, 0, first)
+        more = np.flatnonzero(error > ADAPTIVE_ERROR)
+        if len(more):
+            start = self.positions(at, rng, local[more], samples, turn[more], first)
+            rest = batch.mean(start, more, first, samples)
+            value[more] = (first * value[more] + (samples - first) * rest) / samples
+        return value
+
+
+@dataclass
+class LightBatch:
+    """One light's (or the emitters') samples at a chunk's texels ``local``: u (S, count, 2),
+    pick (S, count) for the emitters, and the closed-form unshadowed irradiance (or None)."""
+
+    work: DirectWork
+    at: ChunkPoints
+    light: object
+    u: np.ndarray
+    pick: np.ndarray | None
+    local: np.ndarray
+    analytic: np.ndarray | None
+
+    def samples(self, start, rows, first, stop) -> ShadowSamples:
+        """Samples first..stop - 1 at the texels ``rows`` (None: all) from ``start``."""
+        rows = slice(None) if rows is None else rows
+        work, nrm = self.work, self.at.nrm32[self.local[rows]]
+        exact = None if self.analytic is None else self.analytic[rows]
+        if self.light is work.emitters:
+            return _emitter_samples(work.tracer, start, nrm, work.emitters, self.u[first:stop, rows],
+                                    self.pick[first:stop, rows], exact)
+        return _light_samples(work.tracer, start, nrm, self.light, self.u[first:stop, rows], exact)
+
+    def mean(self, start, rows, first, stop) -> np.ndarray:
+        """Mean irradiance (m, 3) W/m^2 over samples first..stop - 1 (``samples``)."""
+        return self.samples(start, rows, first, stop).mean()
+
+    def mean_and_error(self, start, rows, first, stop):
+        """The mean and its relative standard error (m,) over samples first..stop - 1."""
+        return self.samples(start, rows, first, stop).mean_and_error()
 
 
 def _light_share(light: LightSnapshot, origin: np.ndarray, nrm: np.ndarray) -> np.ndarray:
@@ -520,10 +638,10 @@ def _light_share(light: LightSnapshot, origin: np.ndarray, nrm: np.ndarray) -> n
         return power * np.maximum(nrm @ -np.asarray(light.direction, np.float64), 0.01)
     to_light = np.asarray(light.position, np.float64)[None] - origin
     d2 = np.einsum("mk,mk->m", to_light, to_light, optimize=True)
-    cos = np.einsum("mk,mk->m", nrm, to_light, optimize=True) / np.sqrt(np.maximum(d2, 1e-300))
+    cos = np.einsum("mk,mk->m", nrm, to_light, optimize=True) / np.sqrt(np.maximum(d2, TINY))
     if light.kind == "AREA":
         area = light.size_u * light.size_v
-        facing = -(to_light @ np.asarray(light.direction, np.float64)) / np.sqrt(np.maximum(d2, 1e-300))
+        facing = -(to_light @ np.asarray(light.direction, np.float64)) / np.sqrt(np.maximum(d2, TINY))
         facing = np.maximum(facing, 0.01)
         return power / np.pi * np.maximum(cos, 0.01) * facing / np.maximum(d2, area)
     return power / (4 * np.pi) * np.maximum(cos, 0.01) / np.maximum(d2, light.radius ** 2 + 1e-12)
@@ -574,86 +692,137 @@ def _relative_error(per_sample: np.ndarray) -> np.ndarray:
     """Relative standard error of the mean over S samples, (m,) from (S, m); 0 where the mean is 0."""
     mean = per_sample.mean(axis=0)
     error = per_sample.std(axis=0) / np.sqrt(len(per_sample))
-    return np.where(mean > 0, error / np.maximum(mean, 1e-300), 0.0)
+    return np.where(mean > 0, error / np.maximum(mean, TINY), 0.0)
 
 
-def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = False, analytic=None):
-    """Mean irradiance over S samples per texel, (m, 3) W/m^2; with ``spread`` also the
-    relative standard error of that mean, (m,) (0 where every sample gave 0).
+@dataclass
+class ShadowSamples:
+    """S shadow samples per texel of one light: value (S, m) float64 visible contributions, to
+    be scaled by scale (3,) or (1, 3) W/(m^2 sr) (a light), or value (S, m, 3) irradiance (the
+    emitters, scale None).  Where the closed form analytic (m, 3) is finite, the samples'
+    unshadowed contributions unlit (S, m, C) and visibility lit (S, m) give its shadowed
+    fraction instead (Heitz, Hill & McGuire 2018)."""
+
+    value: np.ndarray
+    scale: np.ndarray | None
+    analytic: np.ndarray | None = None
+    unlit: np.ndarray | None = None
+    lit: np.ndarray | None = None
+
+    def _plain_mean(self) -> np.ndarray:
+        mean = self.value.mean(axis=0)
+        return mean if self.scale is None else mean[:, None] * self.scale
+
+    def _exact_rows(self):
+        if self.analytic is None:
+            return None
+        rows = np.flatnonzero(np.isfinite(self.analytic[:, 0]))
+        return rows if len(rows) else None
+
+    def mean(self) -> np.ndarray:
+        """Mean irradiance over the samples, (m, 3) W/m^2."""
+        value = self._plain_mean()
+        rows = self._exact_rows()
+        if rows is not None:
+            value[rows] = self.analytic[rows] * _shadowed_fraction(self.unlit[:, rows], self.lit[:, rows])
+        return value
+
+    def mean_and_error(self):
+        """The mean (m, 3) W/m^2 and its relative standard error (m,) (0 where every sample gave 0)."""
+        mean = self._plain_mean()
+        error = _relative_error(self.value if self.scale is not None else self.value.sum(axis=2))
+        rows = self._exact_rows()
+        if rows is not None:
+            fraction, fraction_error = _shadowed_fraction_and_error(self.unlit[:, rows], self.lit[:, rows])
+            mean[rows], error[rows] = self.analytic[rows] * fraction, fraction_error
+        return mean, error
+
+
+def _light_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) -> ShadowSamples:
+    """S samples per texel of a light's irradiance.
 
     origin: (m, 3) float32, or (S, m, 3) one per sample.  nrm: (m, 3) float32.
     u: (S, m, 2) float32.  analytic: ``unshadowed``'s (m, 3) irradiance or None; where it
     is finite, the samples estimate its shadowed fraction instead.
     """
-    def result(per_sample, scale):  # per_sample (S, m) float64, scale (3,) or (m, 3)
-        value = per_sample.mean(axis=0)[:, None] * scale
-        return (value, _relative_error(per_sample)) if spread else value
-
-    power = np.asarray(light.power, np.float64)
-    f32 = np.float32
     if light.kind == "SUN":
-        to_sun = -np.asarray(light.direction, np.float32)
-        if light.sun_angle > 0:
-            from .texels import orthonormal_basis
-
-            t, b = orthonormal_basis(to_sun[None].astype(np.float64))
-            d = sample_cone(to_sun, f32(np.cos(0.5 * light.sun_angle)), u,
-                            basis=(t[0].astype(f32), b[0].astype(f32)))
-        else:
-            d = np.broadcast_to(to_sun, u.shape[:-1] + (3,))
-        cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
-        lit = _visible(tracer, origin, d, f32(3e38), cos_r > 0, light.casts_shadows)
-        return result(np.where(lit, cos_r, 0).astype(np.float64), power[None])
-
-    o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
+        return _sun_samples(tracer, origin, nrm, light, u)
     if light.kind in ("POINT", "SPOT"):
-        centre = np.asarray(light.position, np.float32)
-        to_light = centre - o
-        dist = np.sqrt(np.einsum("...k,...k->...", to_light, to_light, optimize=True))
-        axis = to_light / np.maximum(dist, f32(1e-30))[..., None]
-        r = f32(light.radius)
-        if r > 0:
-            from .texels import orthonormal_basis
+        return _point_samples(tracer, origin, nrm, light, u, analytic)
+    return _area_samples(tracer, origin, nrm, light, u, analytic)
 
-            t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
-            t, b = t.astype(f32).reshape(axis.shape), b.astype(f32).reshape(axis.shape)
-        if r > 0 and light.soft_falloff and light.kind == "POINT":
-            # Cycles' Soft Falloff (intern/cycles/kernel/light/point.h): a Lambertian disk of
-            # radius r facing the shading point, of the sphere's radiance P / (4 pi^2 r^2),
-            # sampled uniformly by area.  Cycles' parity, a point light of radius 0.25: mean
-            # 1.014 -> 1.004 of Cycles', best 98% 0.013 -> 0.005 against the sphere.
-            dx, dy = concentric_disk(u)
-            x = centre + r * (t * dx[..., None] + b * dy[..., None])
-            to_x = x - o
-            t_hit = np.sqrt(np.einsum("smk,smk->sm", to_x, to_x, optimize=True))
-            d = to_x / np.maximum(t_hit, f32(1e-30))[..., None]
-            cos_d = np.einsum("smk,smk->sm", d, np.broadcast_to(axis, d.shape), optimize=True)
-            radiance = power / (4 * np.pi**2 * float(r) ** 2)
-            solid = (np.pi * float(r) ** 2) * np.clip(cos_d, 0, None).astype(np.float64) / np.maximum(
-                t_hit.astype(np.float64) ** 2, 1e-300)
-        elif r > 0:
-            dist_c = np.maximum(dist, r * f32(1.0001))
-            sin_max = r / dist_c
-            cos_max = np.sqrt(np.clip(1 - sin_max * sin_max, 0, None))
-            d = sample_cone(axis, cos_max, u, basis=(t, b))
-            along = np.einsum("...k,...k->...", d, axis, optimize=True) * dist_c
-            t_hit = along - np.sqrt(np.clip(along * along - dist_c * dist_c + r * r, 0, None))
-            radiance = power / (4 * np.pi**2 * float(r) ** 2)
-            solid = 2 * np.pi * (1 - cos_max.astype(np.float64))  # solid angle, (1 or S, m)
-        else:
-            d = np.broadcast_to(axis, u.shape[:-1] + (3,))
-            t_hit = np.broadcast_to(dist, u.shape[:-1])
-            radiance = power / (4 * np.pi)
-            solid = 1.0 / np.maximum(dist.astype(np.float64) ** 2, 1e-300)
-        cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
-        factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * solid
-        if light.kind == "SPOT":
-            factor = factor * spot_attenuation(light, -d.reshape(-1, 3)).reshape(factor.shape)
-        lit = _visible(tracer, origin, d, t_hit * f32(1 - 1e-5), factor > 0, light.casts_shadows)
-        value = result(np.broadcast_to(np.where(lit, factor, 0), lit.shape), radiance[None])
-        return _with_fraction(value, analytic, np.broadcast_to(factor, lit.shape)[..., None], lit, spread)
 
-    # Area light: one-sided, emitting along its direction.
+def _sun_samples(tracer, origin, nrm, light: LightSnapshot, u) -> ShadowSamples:
+    """A sun's samples: its direction, or uniform directions in its disc's cone (solid-angle pdf,
+    PBRT 3rd ed. 13.6)."""
+    f32 = np.float32
+    to_sun = -np.asarray(light.direction, np.float32)
+    if light.sun_angle > 0:
+        t, b = orthonormal_basis(to_sun[None].astype(np.float64))
+        d = sample_cone(to_sun, f32(np.cos(0.5 * light.sun_angle)), u,
+                        basis=(t[0].astype(f32), b[0].astype(f32)))
+    else:
+        d = np.broadcast_to(to_sun, u.shape[:-1] + (3,))
+    cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
+    lit = _visible(tracer, origin, d, f32(3e38), cos_r > 0, light.casts_shadows)
+    return ShadowSamples(np.where(lit, cos_r, 0).astype(np.float64), np.asarray(light.power, np.float64)[None])
+
+
+def _point_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) -> ShadowSamples:
+    """A point or spot light's samples: its centre, its sphere's cone of directions (PBRT 3rd ed.
+    14.2), or (Soft Falloff) its disk facing the point, sampled by area (Shirley & Chiu's map)."""
+    f32 = np.float32
+    power = np.asarray(light.power, np.float64)
+    o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
+    centre = np.asarray(light.position, np.float32)
+    to_light = centre - o
+    dist = np.sqrt(np.einsum("...k,...k->...", to_light, to_light, optimize=True))
+    axis = to_light / np.maximum(dist, f32(1e-30))[..., None]
+    r = f32(light.radius)
+    if r > 0:
+        t, b = orthonormal_basis(axis.reshape(-1, 3).astype(np.float64))
+        t, b = t.astype(f32).reshape(axis.shape), b.astype(f32).reshape(axis.shape)
+    if r > 0 and light.soft_falloff and light.kind == "POINT":
+        # Cycles' Soft Falloff (intern/cycles/kernel/light/point.h): a Lambertian disk of
+        # radius r facing the shading point, of the sphere's radiance P / (4 pi^2 r^2),
+        # sampled uniformly by area.
+        dx, dy = concentric_disk(u)
+        x = centre + r * (t * dx[..., None] + b * dy[..., None])
+        to_x = x - o
+        t_hit = np.sqrt(np.einsum("smk,smk->sm", to_x, to_x, optimize=True))
+        d = to_x / np.maximum(t_hit, f32(1e-30))[..., None]
+        cos_d = np.einsum("smk,smk->sm", d, np.broadcast_to(axis, d.shape), optimize=True)
+        radiance = power / (4 * np.pi**2 * float(r) ** 2)
+        solid = (np.pi * float(r) ** 2) * np.clip(cos_d, 0, None).astype(np.float64) / np.maximum(
+            t_hit.astype(np.float64) ** 2, TINY)
+    elif r > 0:
+        dist_c = np.maximum(dist, r * f32(1.0001))
+        sin_max = r / dist_c
+        cos_max = np.sqrt(np.clip(1 - sin_max * sin_max, 0, None))
+        d = sample_cone(axis, cos_max, u, basis=(t, b))
+        along = np.einsum("...k,...k->...", d, axis, optimize=True) * dist_c
+        t_hit = along - np.sqrt(np.clip(along * along - dist_c * dist_c + r * r, 0, None))
+        radiance = power / (4 * np.pi**2 * float(r) ** 2)
+        solid = 2 * np.pi * (1 - cos_max.astype(np.float64))  # solid angle, (1 or S, m)
+    else:
+        d = np.broadcast_to(axis, u.shape[:-1] + (3,))
+        t_hit = np.broadcast_to(dist, u.shape[:-1])
+        radiance = power / (4 * np.pi)
+        solid = 1.0 / np.maximum(dist.astype(np.float64) ** 2, TINY)
+    cos_r = np.einsum("smk,mk->sm", d, nrm, optimize=True)
+    factor = np.where(cos_r > 0, cos_r, 0).astype(np.float64) * solid
+    if light.kind == "SPOT":
+        factor = factor * spot_attenuation(light, -d.reshape(-1, 3)).reshape(factor.shape)
+    lit = _visible(tracer, origin, d, t_hit * f32(1 - 1e-5), factor > 0, light.casts_shadows)
+    return ShadowSamples(np.broadcast_to(np.where(lit, factor, 0), lit.shape), radiance[None], analytic,
+                         np.broadcast_to(factor, lit.shape)[..., None], lit)
+
+
+def _area_samples(tracer, origin, nrm, light: LightSnapshot, u, analytic=None) -> ShadowSamples:
+    """An area light's samples, uniform by area (area pdf, PBRT 3rd ed. 14.2): one-sided,
+    emitting along its direction (Cycles' intern/cycles/kernel/light/area.h)."""
+    f32 = np.float32
+    o = origin if origin.ndim == 3 else origin[None]  # (1 or S, m, 3)
     x = sample_area_light(light, u)
     to_light = x - o
     dist2 = np.einsum("smk,smk->sm", to_light, to_light, optimize=True)
@@ -665,32 +834,14 @@ def _light_batch(tracer, origin, nrm, light: LightSnapshot, u, spread: bool = Fa
     lit = _visible(tracer, origin, d, dist * f32(1 - 1e-5), active, light.casts_shadows)
     unlit = np.where(active, cos_r * cos_l / np.maximum(dist2, f32(1e-30)), 0).astype(np.float64)
     unlit = unlit * spread_attenuation(light, np.clip(cos_l, 0, 1).astype(np.float64))
-    value = result(np.where(lit, unlit, 0.0) * light_area(light), area_light_radiance(light)[None])
-    return _with_fraction(value, analytic, unlit[..., None], lit, spread)
+    return ShadowSamples(np.where(lit, unlit, 0.0) * light_area(light), area_light_radiance(light)[None], analytic,
+                         unlit[..., None], lit)
 
 
-def _with_fraction(value, analytic, unlit: np.ndarray, lit: np.ndarray, spread: bool):
-    """``value`` (the mean, or the mean and its error) with the rows where ``analytic`` is
-    finite replaced by analytic x the shadowed fraction of unlit (S, m, C) by lit (S, m)."""
-    if analytic is None:
-        return value
-    rows = np.flatnonzero(np.isfinite(analytic[:, 0]))
-    if not len(rows):
-        return value
-    fraction = _shadowed_fraction(unlit[:, rows], lit[:, rows], spread)
-    if spread:
-        (mean, error), (fraction, fraction_error) = value, fraction
-        mean[rows], error[rows] = analytic[rows] * fraction, fraction_error
-        return mean, error
-    value[rows] = analytic[rows] * fraction
-    return value
+def _emitter_samples(tracer, origin, nrm, emitters: EmitterSet, u, pick, analytic=None) -> ShadowSamples:
+    """S samples per texel of the emissive triangles' irradiance, u (S, m, 2), pick (S, m).
 
-
-def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: bool = False, analytic=None):
-    """Mean irradiance (m, 3) from S samples of the emissive triangles, u (S, m, 2); with
-    ``spread`` also the relative standard error of that mean, (m,), as ``_light_batch``.
-
-    origin: (m, 3), or (S, m, 3) one per sample.  analytic: as ``_light_batch``'s.
+    origin: (m, 3), or (S, m, 3) one per sample.  analytic: as ``_light_samples``'.
 
     Where the irradiance has no closed form here, emitters in the tracer are sampled two
     ways, combined by Veach's power heuristic (Veach & Guibas 1995): points on the emitters
@@ -709,7 +860,7 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: b
     # Stop short of the emitter so it does not shadow itself.
     stop = dist - 2 * tracer.offset(x.reshape(-1, 3)).reshape(dist.shape)
     lit = _visible(tracer, origin, d, np.maximum(stop, 0), active)
-    unlit = np.where(active, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, 1e-300)
+    unlit = np.where(active, cos_r * cos_l, 0).astype(np.float64) / np.maximum(dist2 * pdf, TINY)
     per_sample = np.where(lit, unlit, 0.0)[..., None] * radiance
     plain = (np.arange(len(nrm)) if analytic is None else np.flatnonzero(~np.isfinite(analytic[:, 0])))
     if emitters.traced and len(plain):
@@ -719,9 +870,7 @@ def _emitter_batch(tracer, origin, nrm, emitters: EmitterSet, u, pick, spread: b
         at = origin[:, plain] if origin.ndim == 3 else origin[plain]
         per_sample[:, plain] = (per_sample[:, plain] * _power_weight(p_light, p_cos)[..., None]
                                 + _hemisphere_hits(tracer, at, nrm[plain], emitters, u[:, plain]))
-    total = per_sample.mean(axis=0)
-    value = (total, _relative_error(per_sample.sum(axis=2))) if spread else total
-    return _with_fraction(value, analytic, unlit[..., None] * radiance, lit, spread)
+    return ShadowSamples(per_sample, None, analytic, unlit[..., None] * radiance, lit)
 
 
 def _power_weight(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -734,8 +883,6 @@ def _hemisphere_hits(tracer, origin, nrm, emitters: EmitterSet, u):
     """The cosine-weighted hemisphere strategy's MIS-weighted radiance, (S, m, 3) W/m^2 per
     sample: rays from origin ((m, 3) or (S, m, 3)) on a shifted copy of u (S, m, 2) that hit
     an emitter bring pi L times their power heuristic weight."""
-    from .texels import orthonormal_basis
-
     v = np.mod(u + np.asarray([0.5, 0.5], u.dtype), 1.0)  # a second, shifted sample set
     r = np.sqrt(v[..., 0])
     phi = (2 * np.pi) * v[..., 1]

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cut import KdTree, covered_area
+from .numerics import TINY
 from .photons import cosine_fans
 from .raytrace import run_chunks
 from .texels import orthonormal_basis
@@ -32,17 +33,11 @@ RAYS_PER_CHUNK = 1 << 18
 GATHER_RAYS_PER_CHUNK = 1 << 16  # trace_gather's chunks: small enough that every core has some
 PAIRS_PER_CHUNK = 1 << 20
 POINTS_PER_CLUSTER = 16  # k-means runs on this many texels per cluster, drawn at random
-# One k-means step after the seeding places centres as well as three (tradeoff bench, 3
-# bounces: Cornell preview 0.0171 both over three seeds, the demo level's production 0.0163
-# / 0.0162, the window room's 0.0082 / 0.0083), each step costing about 0.3 s of the window
-# room's production bake (interleaved runs: 3.6-3.7, 3.9-4.0, 4.0-4.3 s for 1, 2, 3 steps).
-# None at all raises Cornell to 0.0204 and the level to 0.0223.
+# One k-means step after the seeding places centres about as well as three, for a third of
+# their time; none at all costs accuracy (docs/tuning-history.md).
 KMEANS_ITERATIONS = 1
-# Blend's plane fit: its ridge over the records' spread.  Tradeoff scenes, one seed, the
-# weighted mean -> 0.3: draft Cornell 0.0169 -> 0.0156, window 0.0113 -> 0.0105, demo level
-# 0.0285 -> 0.0250, level_380k 0.0324 -> 0.0287; production 0.0115 -> 0.0105, 0.0080 ->
-# 0.0079, 0.0169 -> 0.0151, 0.0209 -> 0.0196, in the same time.  Cornell draft / preview at
-# 0.1: 0.0159 / -, 1.0: 0.0153 / 0.0132, 0.3: 0.0156 / 0.0126.
+# The ridge of blend's plane fit, over the records' spread: it damps the fit where few records
+# disagree, which beat the plain weighted mean on every bench scene (docs/tuning-history.md).
 RIDGE = 0.3
 
 
@@ -113,7 +108,7 @@ def cluster_shading_points(points, normals, count: int, rng, alpha: float | None
     spread = np.sqrt(np.clip(2 - 2 * cos[worst], 0, None)) > normal_split
     seeds = np.concatenate([seeds, members[worst[spread]]])
     if alpha is None:
-        alpha = 1.0 / max(np.sqrt(max(surface_area(tree), 1e-300) / count), 1e-300)
+        alpha = 1.0 / max(np.sqrt(max(surface_area(tree), TINY) / count), TINY)
     spacing = 1.0 / alpha
     centre, centre_normal = p[seeds], nrm[seeds]
     label_of = np.empty(m, np.int64)
@@ -132,7 +127,7 @@ def cluster_shading_points(points, normals, count: int, rng, alpha: float | None
         mean_n = np.stack([np.bincount(label_of, nrm[:, j], minlength=k) for j in range(3)], axis=1)
         mean /= np.maximum(sizes, 1)[:, None]
         length = np.linalg.norm(mean_n, axis=1, keepdims=True)
-        mean_n = np.where(length > 1e-12, mean_n / np.maximum(length, 1e-300), centre_normal)
+        mean_n = np.where(length > 1e-12, mean_n / np.maximum(length, TINY), centre_normal)
         remap = np.cumsum(keep) - 1
         centre, centre_normal = mean[keep], mean_n[keep]
         label_of = remap[label_of]
@@ -239,12 +234,12 @@ def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> 
         ny = np.take(tracer.face_normals, prim, axis=0).astype(np.float64)
         ny *= np.where(np.einsum("ij,ij->i", ny, d, optimize=True) > 0, -1.0, 1.0)[:, None]
         parts[j] = (ray_index + sl.start * rays, y, ny, prim, len(up))
-        inv_distance[sl] = np.bincount(owner, 1.0 / np.maximum(t, 1e-300), minlength=m)
+        inv_distance[sl] = np.bincount(owner, 1.0 / np.maximum(t, TINY), minlength=m)
         hits[sl] = np.bincount(owner, minlength=m)
 
     run_chunks(work, len(starts), getattr(tracer, "threads", 1))
     with np.errstate(divide="ignore"):
-        distance = np.where(hits > 0, hits / np.maximum(inv_distance, 1e-300), np.inf)
+        distance = np.where(hits > 0, hits / np.maximum(inv_distance, TINY), np.inf)
     traced = int(sum(part[4] for part in parts))
     if parts:
         ray, y, ny, prim = (np.concatenate(a) for a in list(zip(*parts))[:4])
@@ -352,7 +347,7 @@ class Blend:
         a_max = self.accuracy
         reach = a_max * records.radius
         # Batches of records bounded by the texels they can reach.
-        estimate = np.cumsum(1.0 + np.pi * reach ** 2 / max(self.texel_area, 1e-300))
+        estimate = np.cumsum(1.0 + np.pi * reach ** 2 / max(self.texel_area, TINY))
         batch = np.floor(estimate / PAIRS_PER_CHUNK).astype(np.int64)
         for part in np.split(np.arange(len(records)), np.flatnonzero(np.diff(batch)) + 1):
             # A texel facing away from a record (n . n_i <= 0) has Ward's error >= 1 > a: the
@@ -365,7 +360,7 @@ class Blend:
                                    records.normal[r], records.radius[r])
             ok = eps < a_max
             r, texel, eps, dist = r[ok], texel[ok], eps[ok], dist[ok]
-            far = dist > 1e-9 * np.maximum(records.radius[r], 1e-300)
+            far = dist > 1e-9 * np.maximum(records.radius[r], TINY)
             if np.any(far):
                 start = self.points[texel[far]]
                 lift = (0.1 * dist[far] + self.tracer.offset(start).astype(np.float64))[:, None]
@@ -373,7 +368,7 @@ class Blend:
                 end = records.position[r[far]] + records.geometric[r[far]] * lift
                 seg = end - start
                 length = np.sqrt(np.einsum("ij,ij->i", seg, seg, optimize=True))
-                blocked = self.tracer.occluded(start, seg / np.maximum(length, 1e-300)[:, None], length)
+                blocked = self.tracer.occluded(start, seg / np.maximum(length, TINY)[:, None], length)
                 self.visibility_rays += len(start)
                 keep = np.ones(len(r), bool)
                 keep[np.flatnonzero(far)[blocked]] = False
@@ -418,7 +413,7 @@ class Blend:
         """(value (N, 3), covered (N,), disagree (N,)): disagree where the spread of the values
         reaching a texel exceeds ``tolerance`` x their mean plus three times their noise."""
         covered = self.weight > 0
-        value = self.sum / np.maximum(self.weight, 1e-300)[:, None]
+        value = self.sum / np.maximum(self.weight, TINY)[:, None]
         i = np.flatnonzero(covered)
         value[i] = self._plane(i, value[i])
         mean = value.mean(axis=1)
@@ -472,113 +467,209 @@ def fallback(tracer, records: Records, points, normals, geometric_normals, rays_
     b = records.position[r] + records.geometric[r] * lift
     seg = b - a
     length = np.linalg.norm(seg, axis=1)
-    blocked = tracer.occluded(a, seg / np.maximum(length, 1e-300)[:, None], length) & (dist > 0)
+    blocked = tracer.occluded(a, seg / np.maximum(length, TINY)[:, None], length) & (dist > 0)
     rays_used.append(len(a))
     visible_any = np.bincount(q[~blocked], minlength=n) > 0
     use = ~blocked | ~visible_any[q]
     w = np.where(use, 1.0 / np.maximum(eps, 1e-6), 0.0)
     wsum = np.bincount(q, w, minlength=n)
     value = np.stack([np.bincount(q, w * records.value[r, c], minlength=n) for c in range(3)], axis=1)
-    return value / np.maximum(wsum, 1e-300)[:, None]
+    return value / np.maximum(wsum, TINY)[:, None]
 
 
-def irradiance_cache(tracer, points, normals, geometric_normals, radiance_at, rng, clusters: int = 1000,
-                     rays: int = 128, accuracy: float = 0.3, levels: int = 2, tolerance: float = 0.15,
-                     budget: float = 4.0, progress=None, cancelled=None, passes: int = 0, earlier_at=None,
-                     on_pass=None):
+@dataclass
+class GatherScene:
+    """Where irradiance_cache gathers: the ray scene and the texels, points (N, 3) world,
+    metres, unit shading normals and unit geometric normals on their side (float64)."""
+
+    tracer: object
+    points: np.ndarray
+    normals: np.ndarray
+    geometric_normals: np.ndarray
+
+    def __post_init__(self):
+        self.points = np.asarray(self.points, np.float64)
+        self.normals = np.asarray(self.normals, np.float64)
+        self.geometric_normals = np.asarray(self.geometric_normals, np.float64)
+
+
+@dataclass
+class ArrivingLight:
+    """The light gather rays bring back.  radiance_at(y, ny, prim) -> (H, 3): the radiance
+    leaving hits y (H, 3) with normals ny on triangles prim towards the ray's origin.
+    earlier_at: None, or a callable of the same arguments returning a reader, a callable
+    () -> (H, 3) of the radiance as it is now, added to radiance_at's.  passes: how many times
+    level 0 is first evaluated on its own, each time handing its texel values (N, 3) to
+    on_pass (which may change what the readers return)."""
+
+    radiance_at: object
+    earlier_at: object = None
+    passes: int = 0
+    on_pass: object = None
+
+
+@dataclass
+class CacheSettings:
+    """irradiance_cache's knobs: level 0's cluster count, rays per cluster centre, Ward's
+    accuracy a, refinement levels after level 0, the tolerance of records' disagreement (in
+    units of their noise) and the budget (all levels gather at most budget x clusters centres)."""
+
+    clusters: int = 1000
+    rays: int = 128
+    accuracy: float = 0.3
+    levels: int = 2
+    tolerance: float = 0.15
+    budget: float = 4.0
+
+
+@dataclass
+class LevelGather:
+    """One level's gather: its centres (texel indices), their gather rays' hits, the fixed
+    part of the light the hits bring, the readers of earlier passes' light (or None) and the
+    records' radii."""
+
+    scene: GatherScene
+    level: int
+    centres: np.ndarray
+    hits: GatherHits
+    fixed: np.ndarray
+    readers: object
+    radius: np.ndarray
+
+    def arriving(self) -> np.ndarray:
+        return self.fixed if self.readers is None else self.fixed + self.hits.read(self.readers)
+
+    def records(self) -> Records:
+        """The level's records of the light arriving now."""
+        result = self.hits.result(self.arriving())
+        c, scene = self.centres, self.scene
+        return Records(scene.points[c], scene.normals[c], scene.geometric_normals[c], result.value, self.radius,
+                       result.noise, np.full(len(c), self.level))
+
+
+class CacheRun:
+    """One irradiance_cache call across its levels: the records so far, their blend at the
+    texels and the stats (Ward 1988's irradiance cache over Wang et al. 2009's clusters)."""
+
+    def __init__(self, scene: GatherScene, light: ArrivingLight, rng, settings: CacheSettings, cancelled=None):
+        self.scene, self.light, self.rng, self.settings, self.cancelled = scene, light, rng, settings, cancelled
+        self.stats = {"clusters": [], "gather rays": [], "visibility rays": 0, "uncovered texels": 0,
+                      "refined texels": [], "records": 0, "seconds": {"interpolation": 0.0}}
+        self.visibility = []  # visibility rays of each fallback
+
+    def stopped(self) -> bool:
+        return self.cancelled is not None and self.cancelled()
+
+    def interpolation(self, clock: float):
+        self.stats["seconds"]["interpolation"] += time.perf_counter() - clock
+
+    def run(self, progress=None):
+        """(values (N, 3) float64, stats), or (None, stats) if cancelled."""
+        scene, settings, stats = self.scene, self.settings, self.stats
+        points, normals, geo = scene.points, scene.normals, scene.geometric_normals
+        n = len(points)
+        if n == 0:
+            return np.zeros((0, 3)), stats
+        tree = KdTree(points, 8, normals=normals)
+        area = max(surface_area(tree), TINY)
+        blend = Blend(scene.tracer, tree, points, normals, geo, settings.accuracy, area / n)
+        records = Records.empty()
+        todo = np.arange(n)
+        spacing = np.sqrt(area / max(settings.clusters, 1))
+        remaining = int(settings.budget * settings.clusters)
+        value = np.zeros((n, 3))
+        covered = np.zeros(n, bool)
+        for level in range(settings.levels + 1):
+            if len(todo) == 0 or remaining <= 0:
+                break
+            if self.stopped():
+                return None, stats
+            gathered = self.gather_level(todo, level, spacing, remaining)
+            remaining -= len(gathered.centres)
+            new = self.blend_level(blend, gathered)
+            if new is None:
+                return None, stats
+            records = records.extend(new)
+            stats["clusters"].append(int(len(gathered.centres)))
+            stats["gather rays"].append(int(gathered.hits.traced))
+            clock = time.perf_counter()
+            value, covered, disagree = blend.result(settings.tolerance)
+            self.interpolation(clock)
+            todo = np.flatnonzero(~covered | disagree)
+            stats["refined texels"].append(int(len(todo)))
+            spacing *= 0.5
+            if progress is not None:
+                progress((level + 1) / (settings.levels + 1))
+        self.fill_uncovered(value, covered, records)
+        self.visibility.append(blend.visibility_rays)
+        stats["visibility rays"] = int(sum(self.visibility))
+        stats["records"] = len(records)
+        return value, stats
+
+    def gather_level(self, todo: np.ndarray, level: int, spacing: float, remaining: int) -> LevelGather:
+        """Cluster this level's texels ``todo`` at its spacing and trace their centres' gather rays."""
+        scene, settings, rng = self.scene, self.settings, self.rng
+        points, normals, geo = scene.points, scene.normals, scene.geometric_normals
+        share = len(todo) / len(points)
+        want = int(np.ceil(settings.clusters * share * 4 ** level))
+        want = max(1, min(want, remaining, len(todo)))
+        centres = todo[cluster_shading_points(points[todo], normals[todo], want, rng,
+                                              alpha=1.0 / max(spacing, TINY))]
+        hits = trace_gather(scene.tracer, points[centres], normals[centres], geo[centres], settings.rays, rng)
+        fixed = hits.radiance(self.light.radiance_at)
+        readers = hits.readers(self.light.earlier_at) if self.light.earlier_at is not None else None
+        radius = np.clip(hits.distance, spacing / (2 * settings.accuracy), 1.5 * spacing / settings.accuracy)
+        return LevelGather(scene, level, centres, hits, fixed, readers, radius)
+
+    def blend_level(self, blend: Blend, gathered: LevelGather):
+        """The level's records, added to the blend; at level 0 after the light's passes (the
+        last pass's records), None if cancelled."""
+        passes = self.light.passes if gathered.level == 0 else 0
+        new = gathered.records()
+        clock = time.perf_counter()
+        pairs = blend.add(new, keep_pairs=gathered.level == 0 and self.light.passes > 0)
+        self.interpolation(clock)
+        scene = self.scene
+        for _ in range(passes):
+            clock = time.perf_counter()
+            early, reached, _ = blend.result(self.settings.tolerance)
+            lost = np.flatnonzero(~reached)
+            if len(lost):
+                early[lost] = fallback(scene.tracer, new, scene.points[lost], scene.normals[lost],
+                                       scene.geometric_normals[lost], self.visibility)
+            self.interpolation(clock)
+            if self.stopped():
+                return None
+            self.light.on_pass(early)
+            new = gathered.records()
+            clock = time.perf_counter()
+            blend.reblend(pairs, new)
+            self.interpolation(clock)
+        return new
+
+    def fill_uncovered(self, value: np.ndarray, covered: np.ndarray, records: Records):
+        """Texels no record reached take the records they see (``fallback``)."""
+        scene = self.scene
+        lost = np.flatnonzero(~covered)
+        self.stats["uncovered texels"] = int(len(lost))
+        if len(lost):
+            clock = time.perf_counter()
+            value[lost] = fallback(scene.tracer, records, scene.points[lost], scene.normals[lost],
+                                   scene.geometric_normals[lost], self.visibility)
+            self.interpolation(clock)
+
+
+def irradiance_cache(scene: GatherScene, light: ArrivingLight, rng, settings: CacheSettings | None = None,
+                     progress=None, cancelled=None):
     """Indirect E / pi at every texel, gathered at clusters and interpolated coarse to fine.
 
-    Level 0 clusters all texels into ``clusters``; each later level halves the cluster
+    Level 0 clusters all texels into ``settings.clusters``; each later level halves the cluster
     spacing over the texels that no record reached or whose records disagree, and gathers
     only there, so converged neighbourhoods cost no rays.  Record radii are clamped to
     [spacing / (2a), 1.5 spacing / a] of their level (Tabellion & Lamorlette 2004 clamp R too):
     each record reaches half its cluster spacing at least and 1.5 spacings at most.
-    ``budget``: all levels together gather at most budget x clusters centres.
-    Light that arrives along a ray is radiance_at + earlier_at: None, or a callable of the same
-    arguments returning a reader, a callable () -> (H, 3) of the radiance as it is now.
-    passes: how many times level 0 is first evaluated on its own, each time handing its texel
-    values (N, 3) to on_pass (which may change what the readers return); level 0's rays,
-    readers and weights are made once for all of them.
-    Returns (values (N, 3) float64, stats dict).
+    Light that arrives along a ray is ``light`` (ArrivingLight); level 0's rays, readers and
+    weights are made once for all of its passes.
+    Returns (values (N, 3) float64, stats dict), or (None, stats) if ``cancelled()`` turns true.
     """
-    points = np.asarray(points, np.float64)
-    normals = np.asarray(normals, np.float64)
-    geo = np.asarray(geometric_normals, np.float64)
-    n = len(points)
-    stats = {"clusters": [], "gather rays": [], "visibility rays": 0, "uncovered texels": 0,
-             "refined texels": [], "records": 0, "seconds": {"interpolation": 0.0}}
-    if n == 0:
-        return np.zeros((0, 3)), stats
-    tree = KdTree(points, 8, normals=normals)
-    area = max(surface_area(tree), 1e-300)
-    blend = Blend(tracer, tree, points, normals, geo, accuracy, area / n)
-    records = Records.empty()
-    todo = np.arange(n)
-    spacing = np.sqrt(area / max(clusters, 1))
-    remaining = int(budget * clusters)
-    visibility = []
-    value = np.zeros((n, 3))
-    covered = np.zeros(n, bool)
-    for level in range(levels + 1):
-        if len(todo) == 0 or remaining <= 0:
-            break
-        if cancelled is not None and cancelled():
-            return None, stats
-        # Clusters over this level's texels at this level's spacing.
-        share = len(todo) / n
-        want = int(np.ceil(clusters * share * 4 ** level))
-        want = max(1, min(want, remaining, len(todo)))
-        centres = todo[cluster_shading_points(points[todo], normals[todo], want, rng,
-                                              alpha=1.0 / max(spacing, 1e-300))]
-        remaining -= len(centres)
-        hits = trace_gather(tracer, points[centres], normals[centres], geo[centres], rays, rng)
-        fixed = hits.radiance(radiance_at)
-        readers = hits.readers(earlier_at) if earlier_at is not None else None
-
-        def arriving() -> np.ndarray:
-            return fixed if readers is None else fixed + hits.read(readers)
-        radius = np.clip(hits.distance, spacing / (2 * accuracy), 1.5 * spacing / accuracy)
-
-        def records_of(result: GatherResult) -> Records:
-            return Records(points[centres], normals[centres], geo[centres], result.value, radius, result.noise,
-                           np.full(len(centres), level))
-
-        new = records_of(hits.result(arriving()))
-        clock = time.perf_counter()
-        pairs = blend.add(new, keep_pairs=level == 0 and passes > 0)
-        stats["seconds"]["interpolation"] += time.perf_counter() - clock
-        for _ in range(passes if level == 0 else 0):
-            clock = time.perf_counter()
-            early, reached, _ = blend.result(tolerance)
-            lost = np.flatnonzero(~reached)
-            if len(lost):
-                early[lost] = fallback(tracer, new, points[lost], normals[lost], geo[lost], visibility)
-            stats["seconds"]["interpolation"] += time.perf_counter() - clock
-            if cancelled is not None and cancelled():
-                return None, stats
-            on_pass(early)
-            new = records_of(hits.result(arriving()))
-            clock = time.perf_counter()
-            blend.reblend(pairs, new)
-            stats["seconds"]["interpolation"] += time.perf_counter() - clock
-        records = records.extend(new)
-        stats["clusters"].append(int(len(centres)))
-        stats["gather rays"].append(int(hits.traced))
-        clock = time.perf_counter()
-        value, covered, disagree = blend.result(tolerance)
-        stats["seconds"]["interpolation"] += time.perf_counter() - clock
-        todo = np.flatnonzero(~covered | disagree)
-        stats["refined texels"].append(int(len(todo)))
-        spacing *= 0.5
-        if progress is not None:
-            progress((level + 1) / (levels + 1))
-    lost = np.flatnonzero(~covered)
-    stats["uncovered texels"] = int(len(lost))
-    if len(lost):
-        clock = time.perf_counter()
-        value[lost] = fallback(tracer, records, points[lost], normals[lost], geo[lost], visibility)
-        stats["seconds"]["interpolation"] += time.perf_counter() - clock
-    visibility.append(blend.visibility_rays)
-    stats["visibility rays"] = int(sum(visibility))
-    stats["records"] = len(records)
-    return value, stats
+    return CacheRun(scene, light, rng, settings or CacheSettings(), cancelled).run(progress)
