@@ -105,7 +105,7 @@ def unwrap(positions: np.ndarray, triangles: np.ndarray, density: float, padding
 
 
 def _xatlas_unwrap(positions, triangles, density, padding) -> ObjectChart:
-    import xatlas
+    import xatlas  # the native wheel loads only when a mesh is unwrapped (cached charts need none)
 
     atlas = xatlas.Atlas()
     # xatlas wants float32 near the origin; centre first so large worlds keep precision.

@@ -58,7 +58,7 @@ class Tracer:
     """
 
     def __init__(self, vertices: np.ndarray, triangles: np.ndarray, threads: int | None = None):
-        from embreex import mesh_construction, rtcore_scene
+        from embreex import mesh_construction, rtcore_scene  # native: loaded by the first ray scene
 
         self.vertices = np.ascontiguousarray(vertices, dtype=np.float32)
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int32)

@@ -7,7 +7,6 @@ import io
 import os
 import tokenize
 
-import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARTS = ("addon", "kernels", "operators", "panels")  # with the root __init__: what the zip holds
@@ -177,8 +176,6 @@ def test_an_import_inside_a_function_says_why_in_a_comment():
     assert not found, "imports inside functions without a comment on the same or previous line:\n" + "\n".join(found)
 
 
-@pytest.mark.xfail(strict=False, reason="kernels/ is refactored on its own branch (issue 18); drop this mark "
-                   "once its deferred imports are gone or explained")
 def test_a_kernels_import_inside_a_function_says_why_in_a_comment():
     found = _unexplained_deferred_imports({"kernels"})
     assert not found, "imports inside functions without a comment on the same or previous line:\n" + "\n".join(found)
