@@ -345,13 +345,16 @@ class BakeJob:
         return (f"{r['texels']} texels, {len(r['pages'])} page(s), "
                 f"{r['rays']['direct_rays_per_second'] / 1e6:.2f} Mrays/s, {r['seconds_total']:.1f} s")
 
-    def run_blocking(self):
-        """All stages on this thread (background mode and the command line)."""
+    def run_blocking(self, cancelled=lambda: False):
+        """All stages on this thread (background mode and the command line); ``cancelled()``
+        True stops it at the next check, the scene and the files as they were."""
         try:
             self.gather()
-            self.unwrap()
+            self.unwrap(cancelled)
             self.apply_uvs_and_snapshot()
-            self.trace()
+            self.trace(cancelled)
+            if cancelled():
+                raise lightmap.Cancelled()
             self.finish()
         except BaseException:
             self.rollback()

@@ -8,12 +8,16 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import tempfile
+import traceback
+import warnings
 
 import bpy
 
 from ..kernels import hdr
-from ..kernels.lightmap import Cancelled
+from ..kernels import lightmap
 from ..kernels.scene import BakeError
 from . import bake as bake_job
 from . import gltf, sky_options, sky_settings
@@ -94,7 +98,51 @@ def _progress_printer(job):
     return show
 
 
-def run_bake(args) -> dict:
+EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}  # 128 + the signal, as shells report it
+
+
+class _Signals:
+    """SIGINT and SIGTERM cancel the bake at its next check instead of killing it mid-write."""
+
+    def __init__(self):
+        self.received = None
+
+    def __enter__(self):
+        self.saved = {sig: signal.signal(sig, self._note) for sig in EXIT_CODES}
+        return self
+
+    def _note(self, signum, frame):
+        self.received = signum
+
+    def __exit__(self, *exc):
+        for sig, handler in self.saved.items():
+            signal.signal(sig, handler)
+        return False
+
+    def cancelled(self) -> bool:
+        return self.received is not None
+
+
+def check_file_path(path, option) -> None:
+    """One clear line, before any work, for a file the command could not write at the end."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise BakeError(f"{option} {path}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise BakeError(f"{option} {path}: the folder {folder} is not writable")
+
+
+def check_bake_args(args) -> None:
+    if args.texel_density is not None and not (0 < args.texel_density < float("inf")):
+        raise BakeError(f"--texel-density {args.texel_density:g}: must be a positive number of texels per metre")
+    for option, path in (("--report", args.report), ("--save-as", getattr(args, "save_as", None))):
+        if path:
+            check_file_path(path, option)
+    if args.export:
+        gltf.check_export_path(args.export)
+
+
+def run_bake(args, cancelled=lambda: False) -> dict:
     scene = bpy.context.scene
     props = scene.zenith
     if args.texel_density is not None:
@@ -115,7 +163,7 @@ def run_bake(args) -> dict:
     sky = sky_options.spec_from_args(args, sky_settings.spec_from_scene(scene, preset), table_sizes=preset)
     job = bake_job.BakeJob(bpy.context, args.preset, args.output, args.bounces, overrides, sky=sky)
     job._progress = _progress_printer(job)
-    report = job.run_blocking()
+    report = job.run_blocking(cancelled)
     for warning in job.warnings:
         print(f"zenith: warning: {warning}", file=sys.stderr)
     print(f"zenith: baked {job.summary()} into {job.folder}", file=sys.stderr)
@@ -125,35 +173,54 @@ def run_bake(args) -> dict:
 
 
 def main(argv, prog="blender -c zenith", with_file=False) -> int:
-    """Entry point for both launchers; returns the process exit code."""
-    try:
-        args = parser(prog, with_file).parse_args(argv)
-        if args.command == "sky":
-            return sky_options.run_sky(args)
-        if with_file:
-            if not os.path.isfile(args.blend):
-                raise BakeError(f"{args.blend}: no such .blend file")
-            bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend), load_ui=False)
-        if args.command == "export":
-            run_export(args.out, args.lightmap_encoding)
-            return 0
-        if args.export:
-            gltf.check_export_path(args.export)  # before the bake, not after it
-        run_bake(args)
-        if getattr(args, "save_as", None):
-            bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.save_as), copy=False)
-        elif args.save:
-            if not bpy.data.filepath:
-                raise BakeError("--save: the scene has never been saved; use --save-as")
-            bpy.ops.wm.save_mainfile()
-        if args.export:
-            run_export(args.export, args.lightmap_encoding)
-    except (BakeError, Cancelled) as error:
-        print(f"zenith: error: {error}", file=sys.stderr)
-        return 1
-    except RuntimeError as error:  # an operator's ERROR report
-        print(f"zenith: error: {str(error).strip().splitlines()[-1]}", file=sys.stderr)
-        return 1
+    """Entry point for both launchers; returns the process exit code.  What reaches the
+    terminal is progress and one line per warning or error: no Python warning or traceback."""
+    with warnings.catch_warnings(), _Signals() as signals:
+        warnings.simplefilter("ignore")
+        try:
+            return _run(argv, prog, with_file, signals)
+        except (BakeError, lightmap.Cancelled) as error:
+            if signals.cancelled():
+                name = signal.Signals(signals.received).name
+                print(f"zenith: cancelled by {name}: nothing was written; the scene and earlier lightmaps "
+                      f"are as they were", file=sys.stderr)
+                return EXIT_CODES[signals.received]
+            print(f"zenith: error: {error}", file=sys.stderr)
+            return 1
+        except RuntimeError as error:  # an operator's ERROR report
+            print(f"zenith: error: {str(error).strip().splitlines()[-1]}", file=sys.stderr)
+            return 1
+        except Exception as error:  # a bug: one line here, the traceback in a file
+            path = os.path.join(tempfile.gettempdir(), "zenith-traceback.txt")
+            with open(path, "w") as f:
+                traceback.print_exc(file=f)
+            print(f"zenith: error: internal error ({type(error).__name__}: {error}); details in {path}",
+                  file=sys.stderr)
+            return 1
+
+
+def _run(argv, prog, with_file, signals) -> int:
+    args = parser(prog, with_file).parse_args(argv)
+    if args.command == "sky":
+        return sky_options.run_sky(args)
+    if args.command == "bake":
+        check_bake_args(args)
+    if with_file:
+        if not os.path.isfile(args.blend):
+            raise BakeError(f"{args.blend}: no such .blend file")
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend), load_ui=False)
+    if args.command == "export":
+        run_export(args.out, args.lightmap_encoding)
+        return 0
+    if args.save and not getattr(args, "save_as", None) and not bpy.data.filepath:
+        raise BakeError("--save: the scene has never been saved; use --save-as")
+    run_bake(args, signals.cancelled)
+    if getattr(args, "save_as", None):
+        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.save_as), copy=False)
+    elif args.save:
+        bpy.ops.wm.save_mainfile()
+    if args.export:
+        run_export(args.export, args.lightmap_encoding)
     return 0
 
 

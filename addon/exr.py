@@ -26,8 +26,17 @@ def _oiio():
     return OpenImageIO
 
 
+HALF_MAX = 65504.0  # the largest finite half float
+
+
 def write_exr(path: str, pixels: np.ndarray, half: bool = True) -> None:
-    """Write (H, W, C) float32 rows-from-bottom pixels to an EXR at ``path`` (zip compressed)."""
+    """Write (H, W, C) float32 rows-from-bottom pixels to an EXR at ``path`` (zip compressed).
+    Half floats unless a value would overflow them (then float32, so it survives); a NaN or
+    infinite value is refused, so none ever reaches a file."""
+    bad = int(np.count_nonzero(~np.isfinite(pixels)))
+    if bad:
+        raise BakeError(f"{os.path.basename(path)}: {bad} values are NaN or infinite; nothing was written")
+    half = half and not (pixels.size and float(np.max(np.abs(pixels))) > HALF_MAX)
     oiio = _oiio()
     height, width, channels = pixels.shape
     spec = oiio.ImageSpec(width, height, channels, "half" if half else "float")

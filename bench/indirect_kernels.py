@@ -12,7 +12,6 @@ Texels are uniform random surface points.  Prints a table; writes bench/out/indi
 import argparse
 import json
 import os
-import resource
 import sys
 import time
 
@@ -23,6 +22,7 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 from kernels import direct, indirect  # noqa: E402
+from kernels.process import peak_memory_mb  # noqa: E402
 from kernels.raytrace import Tracer  # noqa: E402
 from kernels.scene import LightSnapshot  # noqa: E402
 from test_indirect import box_room, icosphere, mesh_area, surface_points  # noqa: E402
@@ -130,7 +130,7 @@ def main():
                    cut_nodes=stats["cut nodes"], clusters=stats["clusters"], gather_rays=stats["gather rays"],
                    cut_lookups=stats["cut lookups"], exact_lookups=stats["exact lookups"],
                    exact_estimates=stats["exact estimates"],
-                   peak_memory_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                   peak_memory_mb=peak_memory_mb(),
                    finite=bool(np.all(np.isfinite(value))))
         print(json.dumps(row, indent=1))
         rows.append(row)

@@ -1,4 +1,4 @@
-"""The whole direct-light bake on snapshots: UVs, texels, rays, light, post.
+"""The whole bake on snapshots (direct, indirect and sky light): UVs, texels, rays, light, post.
 
 bpy-free: the add-on hands in MeshSnapshot and LightSnapshot lists and gets
 back pages of float32 texels plus each object's page and UVs.
@@ -7,7 +7,6 @@ back pages of float32 texels plus each object's page and UVs.
 from __future__ import annotations
 
 import copy
-import resource
 import time
 from dataclasses import dataclass, field
 
@@ -15,8 +14,10 @@ import numpy as np
 
 from . import atlas, direct, indirect, post, shadowmap, skylight, texels
 from .numerics import TINY
+from .process import peak_memory_mb
 from .raytrace import Tracer, run_chunks
-from .scene import AUTO_MAP, MAP_COST_IN_RAYS, BakeError, BakeSettings, LightSnapshot, MeshSnapshot, validate_settings
+from .scene import (AUTO_MAP, MAP_COST_IN_RAYS, BakeError, BakeSettings, LightSnapshot, MeshSnapshot,
+                    emitting_lights, validate_settings)
 
 
 class Cancelled(Exception):
@@ -61,8 +62,8 @@ class Phases:
 def check_meshes(meshes: list[MeshSnapshot], warnings: list) -> list[MeshSnapshot]:
     """Reject what cannot be baked with a message naming the object; drop what need not be.
 
-    Objects with no faces are skipped with a warning; NaN or infinite
-    coordinates are an error (the object's transform or modifiers are broken).
+    Objects with no faces are skipped with a warning; NaN or infinite coordinates or colours,
+    and negative emission, are errors (the object's transform, modifiers or material is broken).
     """
     kept = []
     for mesh in meshes:
@@ -71,8 +72,35 @@ def check_meshes(meshes: list[MeshSnapshot], warnings: list) -> list[MeshSnapsho
             continue
         if not np.all(np.isfinite(mesh.positions)):
             raise BakeError(f"{mesh.name}: vertex coordinates are NaN or infinite; fix the mesh or its transform")
+        if not (np.all(np.isfinite(mesh.emission)) and np.all(np.isfinite(mesh.albedo))):
+            raise BakeError(f"{mesh.name}: its material's colour or emission is NaN or infinite")
+        if np.min(mesh.emission, initial=0.0) < 0:
+            raise BakeError(f"{mesh.name}: negative emission; Zenith bakes only added light (set it to 0 or more)")
         kept.append(mesh)
     return kept
+
+
+MAX_TEXELS = 40_000_000  # about 100 GB at the bake's ~2.5 KB per texel: past any machine it runs on
+
+
+def check_texel_budget(meshes: list[MeshSnapshot], settings: BakeSettings) -> None:
+    """One BakeError, before any unwrap, where the texel density asks for more than a page can
+    hold (a triangle wider than a page) or more texels than a bake can hold."""
+    total = 0.0
+    for m in meshes:
+        if not m.bake or len(m.triangles) == 0:
+            continue
+        density = settings.texel_density * m.resolution_scale
+        corners = m.positions[m.triangles]
+        edge = float(np.max(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2)))
+        if edge * density > settings.page_size:
+            raise BakeError(f"{m.name}: a triangle {edge:.4g} m across needs {edge * density:.3g} texels at "
+                            f"{density:.4g} texels/m, more than a page ({settings.page_size}); lower the "
+                            f"texel density or the object's Resolution Scale")
+        total += float(m.triangle_areas().sum()) * density ** 2
+    if total > MAX_TEXELS:
+        raise BakeError(f"about {total / 1e6:.3g} million texels at {settings.texel_density:.4g} texels/m, more "
+                        f"than a bake can hold ({MAX_TEXELS // 1_000_000} million); lower the texel density")
 
 
 def usable_triangles(mesh: MeshSnapshot) -> np.ndarray:
@@ -389,8 +417,10 @@ def bake_scene(meshes: list[MeshSnapshot], lights: list[LightSnapshot], sky, war
         e = (m.emission.max(axis=1) > 0) & usable[id(m)]
         if e.any():
             emissive_tris.append((m, e))
-    active_lights = [l for l in lights if np.max(l.power) > 0]
+    active_lights = emitting_lights(lights, warnings)
     if not active_lights and not emissive_tris and sky is None:
+        if lights:
+            raise BakeError(f"no light emits: {len(lights)} light(s) of zero power or size and no emissive surface")
         raise BakeError("the scene has no lights and no emissive surfaces: there is nothing to bake")
     casters = [m for m in meshes if m.casts_shadows or m.bake]
     return BakeScene(meshes, targets, casters, usable, emissive_tris, active_lights, sky)
@@ -681,7 +711,7 @@ def bake_stats(run: BakeRun, scene: BakeScene, found: BakeTexels, lit: DirectPas
         "emissive_triangles": 0 if emitters is None else len(emitters),
         "leak_fixed_texels": found.leak_moved,
         "buried_texels": found.buried,
-        "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "peak_memory_mb": peak_memory_mb(),
         "threads": tracer.threads,
         "bounces": run.settings.bounces,
         "sun_shadows": {l.name: sun_methods[id(l)] for l in scene.lights if id(l) in sun_methods},
@@ -718,6 +748,7 @@ def layout(meshes: list[MeshSnapshot], settings: BakeSettings, cache_dir: str | 
     whatever UVs xatlas gives them; they get no texels.
     """
     validate_settings(settings)
+    check_texel_budget(meshes, settings)
     warnings: list[str] = []
     rects, charts, kept, densities = [], [], [], []
     unwrapped = 0

@@ -182,3 +182,18 @@ def validate_settings(settings: BakeSettings) -> None:
         raise BakeError(f"cut threshold {settings.cut_threshold!r} must lie in 0..10 (relative error)")
     if settings.padding < 0 or settings.padding > 64:
         raise BakeError(f"padding {settings.padding} is outside 0..64 texels")
+
+
+def emitting_lights(lights: list[LightSnapshot], warnings: list) -> list[LightSnapshot]:
+    """The lights that add light.  Negative power is a BakeError (Cycles subtracts such light;
+    a lightmap of added light cannot hold it); an area light of zero area emits nothing in
+    Cycles and is left out with a warning; a light of zero power is left out."""
+    negative = [l.name for l in lights if np.min(l.power) < 0]
+    if negative:
+        raise BakeError(f"{', '.join(negative[:3])}: negative light power; Zenith bakes only added light "
+                        f"(set it to 0 or more)")
+    flat = [l.name for l in lights if l.kind == "AREA" and not l.size_u * l.size_v > 0]
+    if flat:
+        warnings.append(f"{', '.join(flat[:3])}{' ...' if len(flat) > 3 else ''}: an area light of size 0 "
+                        f"emits nothing (as in Cycles); left out")
+    return [l for l in lights if np.max(l.power) > 0 and l.name not in flat]
