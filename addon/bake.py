@@ -22,7 +22,7 @@ import time
 import bpy
 import numpy as np
 
-from ..kernels import indirect, lightmap
+from ..kernels import indirect, lightmap, texels
 from ..kernels.scene import BakeError, BakeSettings
 from . import exr, preview, sky_prt, sky_relight, sky_settings, sky_sun, sky_world, snapshot, surface, writeback
 from .properties import QUALITY_KNOBS
@@ -75,6 +75,8 @@ def clear(scene) -> int:
     scene.zenith.last_report = ""
     return count
 
+
+SHARED_TEXELS_WARNING = 0.01  # a fraction of an object's texels: more is a copy, less is rounding
 
 SCENE_SKY = "scene"  # BakeJob's default sky: what the scene's Sky panel says
 
@@ -129,7 +131,8 @@ class BakeJob:
         t = time.perf_counter()
         lightmap.validate_settings(self.settings)
         exr.check_output_folder(self.folder)
-        self.targets, self.casters, warnings = snapshot.bake_objects(self.scene, self.view_layer)
+        self.view_layer.update()  # transforms a script has just set reach matrix_world
+        self.targets, self.casters, self.shadow_only, warnings = snapshot.bake_objects(self.scene, self.view_layer)
         self.warnings += warnings
         if not self.targets:
             raise BakeError("nothing to bake: no visible mesh object is included in the bake")
@@ -138,6 +141,7 @@ class BakeJob:
         self.originals = []
         for ob in self.targets:
             snap, loops = snapshot.original_mesh(ob, self.uv_name, ob.zenith.resolution_scale)
+            snap.shared_layout = snapshot.shared_layout_key(ob)
             if not np.all(np.isfinite(snap.positions)):
                 raise BakeError(f"{ob.name}: vertex coordinates are NaN or infinite; fix the mesh or its transform")
             mesh = ob.data
@@ -179,20 +183,20 @@ class BakeJob:
     # stage 3 (main)
     def apply_uvs_and_snapshot(self):
         t = time.perf_counter()
-        k = 0
-        for ob, snap, loops in self.originals:
-            if len(snap.triangles) == 0:
-                continue
-            mesh = ob.data
-            layer = mesh.uv_layers.get(self.uv_name)
-            previous = None
-            if layer is not None:
-                previous = np.empty(len(mesh.loops) * 2, np.float32)
-                layer.uv.foreach_get("vector", previous)
-            self._saved_uvs.append((ob, previous, ob.get(writeback.PAGE_KEY),
-                                    writeback.CREATED_UV_KEY in mesh, writeback.ORIGINAL_UV_KEY in mesh))
-            writeback.write_uvs(ob, self.uv_name, self.layout.uv[k], loops, self.layout.page[k])
-            k += 1
+        laid = [(ob, snap, loops) for ob, snap, loops in self.originals if len(snap.triangles)]
+        for k, (ob, snap, loops) in enumerate(laid):
+            self._save_uvs(ob)
+            page, shared = self.layout.page[k], self.layout.shared[k]
+            if shared is not None:  # the reference writes the mesh's UVs; this object moves them
+                ref, scale, offset = shared
+                offset = offset + np.array([page - scale[0] * self.layout.page[ref], 0.0])
+                writeback.set_uv_transform(ob, scale, offset)
+                ob[writeback.PAGE_KEY] = page
+            elif ob.data.library is not None:
+                self._move_linked_uvs(ob, snap, k)
+            else:
+                writeback.write_uvs(ob, self.uv_name, self.layout.uv[k], loops, page)
+                writeback.clear_uv_transform(ob)
         if self.sky is not None and self.sky.sun_light:
             sun, created = sky_sun.sun_object(self.scene, create=True)
             self._sun = (sun, sky_sun.sun_state(sun), created)
@@ -200,10 +204,64 @@ class BakeJob:
         depsgraph = bpy.context.evaluated_depsgraph_get()
         depsgraph.update()
         self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
+        self._shared_texel_warnings(self.meshes)
         self.albedo_pages = self._surface_colors(self.meshes)
         self.meshes += [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, False) for ob in self.casters]
+        instanced, found = snapshot.instanced_surfaces(depsgraph)
+        self.meshes += instanced
+        self._instanced_warnings(found)
         self.lights = snapshot.light_snapshots(self.scene, depsgraph, self.view_layer)
         self.seconds["snapshot"] += time.perf_counter() - t
+
+    def _instanced_warnings(self, found):
+        """One line per kind of surface that casts shadows and bounces light but gets no lightmap."""
+        for kind, names in found.items():
+            for name in names:
+                self.shadow_only[name] = f"a {kind}: no mesh of its own to keep lightmap UVs in"
+            listed = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+            fix = ("Object > Apply > Make Instances Real gives them their own" if kind == "instance"
+                   else "Object > Convert > Mesh gives them one")
+            self.warnings.append(f"{len(names)} {kind} object(s) ({listed}) cast shadows and bounce light but "
+                                 f"get no lightmap; {fix}")
+
+    def _shared_texel_warnings(self, meshes):
+        """One line per baked object whose evaluated surfaces repeat its lightmap UVs (modifiers that
+        copy the mesh, as Array and Mirror do): those surfaces share texels, so they show one light."""
+        for ob, m in zip(self.targets, meshes):
+            if m.page is None or m.lightmap_uv is None:
+                continue
+            width, height = self.layout.pages[m.page]
+            fraction = texels.shared_texel_fraction(m.lightmap_uv * np.array([width, height], np.float32),
+                                                    width, height)
+            if fraction > SHARED_TEXELS_WARNING:
+                stack = ", ".join(md.name for md in ob.modifiers if md.show_render) or "its geometry"
+                self.warnings.append(f"{ob.name}: {fraction:.0%} of its texels are shared by two surfaces, as "
+                                     f"{stack} repeat its lightmap UVs; apply the modifiers (Ctrl+A) to give every "
+                                     "copy its own light")
+
+    def _save_uvs(self, ob):
+        """Remember what the bake is about to change of ``ob`` and its mesh, for ``rollback``."""
+        mesh = ob.data
+        layer = mesh.uv_layers.get(self.uv_name)
+        previous = None
+        if layer is not None:
+            previous = np.empty(len(mesh.loops) * 2, np.float32)
+            layer.uv.foreach_get("vector", previous)
+        self._saved_uvs.append((ob, previous, ob.get(writeback.PAGE_KEY), writeback.CREATED_UV_KEY in mesh,
+                                writeback.ORIGINAL_UV_KEY in mesh, snapshot.uv_transform(ob)))
+
+    def _move_linked_uvs(self, ob, snap, k):
+        """A mesh linked from a library keeps its own UVs: the object's scale and offset move them
+        to its place in the atlas."""
+        if not self.layout.kept[k]:
+            raise BakeError(f"{ob.name}: its mesh is linked from {ob.data.library.filepath} and its "
+                            f"{self.uv_name!r} UV map overlaps or leaves [0, 1]; make it local or fix the asset")
+        own, placed = snap.lightmap_uv.reshape(-1, 2), self.layout.uv[k].reshape(-1, 2)
+        span = np.maximum(own.max(axis=0) - own.min(axis=0), 1e-12)
+        scale = (placed.max(axis=0) - placed.min(axis=0)) / span
+        offset = placed.min(axis=0) - scale * own.min(axis=0) + np.array([self.layout.page[k], 0.0])
+        writeback.set_uv_transform(ob, scale, offset)
+        ob[writeback.PAGE_KEY] = self.layout.page[k]
 
     def _surface_colors(self, meshes):
         """Where a baked object's material is not of plain values, every baked object's albedo and
@@ -212,17 +270,26 @@ class BakeJob:
         if not surface.needs_color_bake(self.targets, albedo=self.settings.bounces > 0):
             return None
         usable = [(ob, m) for ob, m in zip(self.targets, meshes) if m.page is not None and m.lightmap_uv is not None]
-        colors, baked = surface.surface_colors(self.scene, [ob for ob, _ in usable], [m.page for _, m in usable],
+        moved = {ob.name for ob, _ in usable if snapshot.SCALE_KEY in ob}
+        own = [(ob, m) for ob, m in usable if ob.name not in moved]  # Cycles bakes these on their own UVs
+        colors, baked = surface.surface_colors(self.scene, [ob for ob, _ in own], [m.page for _, m in own],
                                                self.layout.pages, self.uv_name)
         pages = [np.zeros((h, w, 3), np.float32) if c is None else c[0] for c, (w, h) in zip(colors, self.layout.pages)]
         for ob, m in usable:
             uv_px = m.lightmap_uv * np.array(self.layout.pages[m.page], np.float32)
-            if ob.name not in baked:  # its socket values stand, on its own texels too
+            if ob.name in moved and any(o.data == ob.data and o.name in baked for o, _ in own):
+                # The same mesh and materials: the colours its reference was baked with.
+                albedo, emission, covered, texel = surface.resample_shared(colors, self.layout.pages, m.page, uv_px,
+                                                                           *snapshot.uv_transform(ob))
+                m.albedo, region = surface.triangle_means(albedo, covered, uv_px)
+                m.emission, _ = surface.triangle_means(emission, covered, uv_px)
+                pages[m.page].reshape(-1, 3)[texel] = region.reshape(-1, 3)[texel]
+            elif ob.name not in baked:  # its socket values stand, on its own texels too
                 pages[m.page] = surface.paint_triangles(pages[m.page], uv_px, m.albedo)
-                continue
-            _, emission, covered = colors[m.page]
-            m.albedo, pages[m.page] = surface.triangle_means(pages[m.page], covered, uv_px)
-            m.emission, _ = surface.triangle_means(emission, covered, uv_px)
+            else:
+                _, emission, covered = colors[m.page]
+                m.albedo, pages[m.page] = surface.triangle_means(pages[m.page], covered, uv_px)
+                m.emission, _ = surface.triangle_means(emission, covered, uv_px)
         return pages
 
     # stage 4 (worker)
@@ -242,6 +309,12 @@ class BakeJob:
         files = writeback.write_pages(self.folder, self.stem, self.result.pages)
         image = writeback.load_lightmap_image(files[0])
         show = self.scene.zenith.show_baked
+        baked = {ob.name for ob in self.targets}
+        for ob in self.scene.objects:
+            if ob.name in baked:
+                ob[writeback.LIGHTMAPPED_KEY] = 1.0
+            else:
+                ob.pop(writeback.LIGHTMAPPED_KEY, None)
         for ob in self.targets:
             writeback.ensure_material_slot(ob)
             for slot in ob.material_slots:
@@ -302,9 +375,13 @@ class BakeJob:
                 bpy.data.lights.remove(light)
             else:
                 sky_sun.restore_sun(sun, state)
+                self.view_layer.update()  # its matrix_world from the channels put back
             self._sun = None
-        for ob, previous, page, created, original in reversed(self._saved_uvs):
+        for ob, previous, page, created, original, (scale, offset) in reversed(self._saved_uvs):
+            writeback.set_uv_transform(ob, scale, offset)
             mesh = ob.data
+            if mesh.library is not None:
+                continue
             layer = mesh.uv_layers.get(self.uv_name)
             if previous is None:
                 if layer is not None:
@@ -334,6 +411,8 @@ class BakeJob:
             "seconds_total": time.perf_counter() - self.started,
             "phase_seconds": phases,
             "unwrapped_meshes": self.layout.unwrapped if self.layout else 0,
+            "baked_objects": [ob.name for ob in getattr(self, "targets", [])],
+            "shadows_only_objects": getattr(self, "shadow_only", {}),  # name: why it gets no lightmap
             "files": getattr(self, "files", []),
             "warnings": self.warnings,
             **({"sky": self.sky_stats} if self.sky_stats else {}),

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..kernels import hdr
 from ..kernels.scene import BakeError
-from . import exr, writeback
+from . import exr, snapshot, writeback
 
 LINEAR, REPEAT, CLAMP_TO_EDGE = 9729, 10497, 33071  # glTF sampler enums (WebGL's)
 DEFAULT_ENCODING = "hdr"
@@ -125,9 +125,32 @@ class GltfLightmaps:
         tex_coord = blender_object.data.uv_layers.find(self.uv_name)
         if tex_coord < 0:
             return
+        scale, offset = snapshot.uv_transform(blender_object)
+        if np.any(scale != 1.0) or np.any(offset != 0.0):
+            node.mesh = self._moved_mesh(node.mesh, f"TEXCOORD_{tex_coord}", scale, offset)
         for primitive in node.mesh.primitives:
             if primitive.material is not None:
                 primitive.material = self._material(primitive.material, page, tex_coord, export_settings)
+
+    def _moved_mesh(self, mesh, attribute, scale, offset):
+        """A copy of the glTF ``mesh`` whose ``attribute`` UVs are moved by an object's lightmap
+        scale and offset (an object that shares its mesh: glTF has no per-node UV transform that
+        MOZ_lightmap reads).  glTF's V runs down: v' = scale v + 1 - scale - offset."""
+        moved = copy.copy(mesh)
+        moved.primitives = []
+        for primitive in mesh.primitives:
+            primitive = copy.copy(primitive)
+            primitive.attributes = dict(primitive.attributes)
+            accessor = primitive.attributes.get(attribute)
+            if accessor is not None and accessor.buffer_view is not None:
+                uv = np.frombuffer(accessor.buffer_view.data, np.float32).reshape(-1, 2).astype(np.float64)
+                uv = uv * scale + np.array([offset[0], 1.0 - scale[1] - offset[1]])
+                accessor = copy.copy(accessor)
+                accessor.buffer_view = self.BinaryData(uv.astype(np.float32).tobytes(),
+                                                       accessor.buffer_view.bufferViewTarget)
+                primitive.attributes[attribute] = accessor
+            moved.primitives.append(primitive)
+        return moved
 
     def _material(self, material, page, tex_coord, export_settings):
         key = (id(material), page, tex_coord)

@@ -277,7 +277,6 @@ def wire_prt(material, images, uv_name: str, bands: int = 3, coloured: bool = Fa
         raise BakeError(f"material {material.name}: wire the lightmap (writeback.wire_material) before the sky")
     emission = nodes[writeback.NODE_PREFIX + "Emission"]
     multiply = nodes.get(writeback.NODE_PREFIX + "Albedo x Light")
-    uv = nodes.get(writeback.NODE_PREFIX + "UV")
     group = prt_group(images, bands, coloured)
     node = nodes.get(GROUP_NODE)
     if node is None:
@@ -286,11 +285,7 @@ def wire_prt(material, images, uv_name: str, bands: int = 3, coloured: bool = Fa
         x, y = emission.location
         node.location = (x - 200.0, y - 250.0)
     node.node_tree = group
-    if uv is None:
-        uv = nodes.new("ShaderNodeUVMap")
-        uv.name = uv.label = writeback.NODE_PREFIX + "UV"
-    uv.uv_map = uv_name
-    links.new(uv.outputs["UV"], node.inputs["UV"])
+    links.new(writeback.lightmap_uv(tree, uv_name), node.inputs["UV"])
     colour_in = multiply.inputs[6] if multiply is not None else None
     if colour_in is not None and colour_in.links:
         links.new(colour_in.links[0].from_socket, node.inputs["Albedo"])

@@ -36,16 +36,23 @@ def sun_object(scene, create: bool = False):
     return ob, True
 
 
+_TRANSFORM = ("location", "rotation_mode", "rotation_euler", "rotation_quaternion", "rotation_axis_angle", "scale")
+
+
 def sun_state(ob) -> tuple:
-    """What drive_sun changes, to put back with restore_sun."""
+    """What drive_sun changes, to put back with restore_sun: the transform channels themselves
+    (a matrix put back would be decomposed again, to within rounding)."""
     light = ob.data
-    return (ob.matrix_world.copy(), tuple(light.color), float(light.energy), float(light.angle),
+    transform = tuple(tuple(v) if not isinstance(v, str) else v for v in (getattr(ob, k) for k in _TRANSFORM))
+    return (transform, tuple(light.color), float(light.energy), float(light.angle),
             bool(getattr(light, "use_temperature", False)), float(light.exposure))
 
 
 def restore_sun(ob, state) -> None:
     light = ob.data
-    ob.matrix_world, light.color, light.energy, light.angle = state[0], state[1], state[2], state[3]
+    for key, value in zip(_TRANSFORM, state[0]):
+        setattr(ob, key, value)
+    light.color, light.energy, light.angle = state[1], state[2], state[3]
     if hasattr(light, "use_temperature"):
         light.use_temperature = state[4]
     light.exposure = state[5]

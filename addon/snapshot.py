@@ -12,16 +12,24 @@ from ..kernels.scene import BakeError, LightSnapshot, MeshSnapshot
 # A transform whose 3x3 determinant is at most this has no usable inverse (a scale of 0): its
 # normals are transformed by the matrix itself.
 SINGULAR_DETERMINANT = 1e-300
+# An object that shares its mesh reads its lightmap at UV x (1 + SCALE) + OFFSET (Unity's lightmap
+# scale and offset), from its own custom properties through an Attribute node of type Object:
+# stored as the scale's difference from 1, an object without them reads its mesh's UVs as they are.
+SCALE_KEY = "zenith_lightmap_scale"
+OFFSET_KEY = "zenith_lightmap_offset"
 
 
 def bake_objects(scene, view_layer=None):
-    """(targets, shadow_only, warnings): mesh objects that get lightmaps and those that only block.
+    """(targets, shadow_only, reasons, warnings): mesh objects that get lightmaps, those that only
+    block and bounce, and why each of those does (by name).
 
-    Default: every visible mesh object.  Objects that share one mesh with an
-    earlier target only cast shadows (they would share its texels).
+    Default: every visible mesh object.  Objects that share one mesh each get their own
+    lightmap region (``shared_layout``); a mesh linked from a library, which takes no UVs,
+    is baked only where it brings its own lightmap UV map.
     """
     view_layer = view_layer or bpy.context.view_layer
-    targets, casters, warnings, seen = [], [], [], {}
+    targets, casters, reasons, warnings = [], [], {}, []
+    uv_name = scene.zenith.uv_name or "Lightmap"
     for ob in scene.objects:
         if ob.type != "MESH":
             continue
@@ -29,16 +37,23 @@ def bake_objects(scene, view_layer=None):
             continue
         settings = ob.zenith
         if not settings.include or settings.shadows_only:
+            reasons[ob.name] = "Shadows Only is set" if settings.include else "left out of the bake"
             casters.append(ob)
             continue
-        if ob.data in seen:
-            warnings.append(f"{ob.name}: shares its mesh with {seen[ob.data].name}; it only casts shadows "
-                            "(make it single user to give it its own lightmap)")
+        if ob.data.library is not None and uv_name not in ob.data.uv_layers:
+            reasons[ob.name] = f"its mesh is linked from a library and has no {uv_name!r} UV map"
+            warnings.append(f"{ob.name}: its mesh is linked from {ob.data.library.filepath} and has no {uv_name!r} "
+                            "UV map, so it only casts shadows (make it local, or give the asset that UV map)")
             casters.append(ob)
             continue
-        seen[ob.data] = ob
         targets.append(ob)
-    return targets, casters, warnings
+    return targets, casters, reasons, warnings
+
+
+def shared_layout_key(ob) -> str | None:
+    """The key of the lightmap unwrap ``ob`` shares with other objects of its mesh, or None."""
+    mesh = ob.data
+    return mesh.name_full if mesh.users > 1 and mesh.library is None else None
 
 
 def _get(collection, attribute, count, width, dtype):
@@ -155,6 +170,8 @@ def evaluated_mesh(ob, depsgraph, uv_name, bake: bool) -> MeshSnapshot:
     finally:
         ob_eval.to_mesh_clear()
     page = None
+    if uv is not None:
+        uv = uv_of_object(ob, uv)
     if uv is not None and len(uv) and np.all(np.isfinite(uv)):
         # Pages are UDIM tiles along U: tile k holds page k.
         page = int(np.floor(np.median(uv[..., 0])))
@@ -164,43 +181,112 @@ def evaluated_mesh(ob, depsgraph, uv_name, bake: bool) -> MeshSnapshot:
                         resolution_scale=ob.zenith.resolution_scale)
 
 
-def light_snapshots(scene, depsgraph, view_layer=None):
-    """Every visible light as a LightSnapshot in Cycles' units."""
-    view_layer = view_layer or bpy.context.view_layer
-    lights = []
-    for ob in scene.objects:
-        if ob.type != "LIGHT" or not ob.visible_get(view_layer=view_layer):
-            continue
-        light = ob.data
-        m = np.array(ob.matrix_world, np.float64)
-        axes = m[:3, :3]
-        scale = np.linalg.norm(axes, axis=0)
-        unit = axes / np.maximum(scale, 1e-30)
-        color = np.array(light.color[:3], np.float64)
-        if getattr(light, "use_temperature", False):
-            color = color * np.array(light.temperature_color[:3], np.float64)
-        power = color * light.energy * 2.0 ** light.exposure
-        snap = LightSnapshot(ob.name, light.type, power, position=m[:3, 3].copy(),
-                             direction=-unit[:, 2], axis_u=unit[:, 0], axis_v=unit[:, 1],
-                             samples=light.zenith.shadow_samples,
-                             casts_shadows=bool(light.use_shadow))
-        if light.type in ("POINT", "SPOT"):
-            snap.radius = float(light.shadow_soft_size)
-            snap.soft_falloff = bool(getattr(light, "use_soft_falloff", True))
-            if light.type == "SPOT":
-                snap.spot_size = float(light.spot_size)
-                snap.spot_blend = float(light.spot_blend)
-        elif light.type == "SUN":
-            snap.sun_angle = float(light.angle)
-        elif light.type == "AREA":
-            snap.shape = light.shape
-            snap.size_u = float(light.size) * scale[0]
-            snap.size_v = float(light.size_y if light.shape in ("RECTANGLE", "ELLIPSE") else light.size) * scale[1]
-            snap.spread = float(light.spread)
-            snap.normalize = bool(light.normalize)
+def uv_transform(ob) -> tuple[np.ndarray, np.ndarray]:
+    """(scale (2,), offset (2,)) of the object's lightmap UVs against its mesh's."""
+    delta = np.asarray(ob.get(SCALE_KEY, (0.0, 0.0, 0.0)), np.float64)[:2]
+    return 1.0 + delta, np.asarray(ob.get(OFFSET_KEY, (0.0, 0.0, 0.0)), np.float64)[:2]
+
+
+def uv_of_object(ob, uv: np.ndarray) -> np.ndarray:
+    """The object's lightmap UVs (T, 3, 2) from its mesh's ``uv``: x scale + offset."""
+    scale, offset = uv_transform(ob)
+    if np.all(scale == 1.0) and not offset.any():
+        return uv
+    return (uv * scale + offset).astype(np.float32)
+
+
+SURFACE_TYPES = {"CURVE": "curve", "FONT": "text", "SURFACE": "surface", "META": "metaball"}
+
+
+def _local_arrays(ob):
+    """(local positions, triangles, loops, material, local corner normals) of an evaluated object."""
+    mesh = ob.to_mesh()
+    try:
+        if mesh is None or len(mesh.polygons) == 0:
+            return None
+        _, local, verts, loops, material, normals = mesh_arrays(mesh, np.eye(4))
+        albedo, emission = material_colors(ob, material)
+    finally:
+        ob.to_mesh_clear()
+    return local, verts, normals, albedo, emission
+
+
+def _placed(name, arrays, matrix) -> MeshSnapshot:
+    local, verts, normals, albedo, emission = arrays
+    m = np.asarray(matrix, np.float64)
+    normal_matrix = np.linalg.inv(m[:3, :3]).T if abs(np.linalg.det(m[:3, :3])) > SINGULAR_DETERMINANT else m[:3, :3]
+    n = normals.reshape(-1, 3).astype(np.float64) @ normal_matrix.T
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    return MeshSnapshot(name, local @ m[:3, :3].T + m[:3, 3], verts, n.reshape(normals.shape).astype(np.float32),
+                        albedo, emission, local_positions=local, bake=False, casts_shadows=True)
+
+
+def instanced_surfaces(depsgraph):
+    """Surfaces Blender renders that are not mesh objects of the scene: collection, particle and
+    geometry-nodes instances, curves, text, surfaces and metaballs, as meshes that cast shadows
+    and bounce light (no lightmap: there is no mesh to keep their UVs in).  Returns
+    (snapshots, {kind: [names]}); an instance is named instancer/object."""
+    snaps, found, cache = [], {}, {}
+    for inst in depsgraph.object_instances:
+        ob = inst.object
+        if inst.is_instance:
+            kind, name = "instance", f"{inst.parent.name}/{ob.name}"
+        elif ob.type in SURFACE_TYPES:
+            kind, name = SURFACE_TYPES[ob.type], ob.name
         else:
-            raise BakeError(f"{ob.name}: light type {light.type} is not supported")
-        if not np.all(np.isfinite(snap.position)) or not np.all(np.isfinite(power)):
-            raise BakeError(f"{ob.name}: light transform or power is NaN or infinite")
-        lights.append(snap)
+            continue
+        if ob.type not in SURFACE_TYPES and ob.type != "MESH":
+            continue
+        key = (ob.original.name_full, ob.data.as_pointer() if ob.data is not None else 0)
+        if key not in cache:
+            cache[key] = _local_arrays(ob)
+        if cache[key] is None:
+            continue
+        snaps.append(_placed(name, cache[key], inst.matrix_world))
+        found.setdefault(kind, []).append(name)
+    return snaps, found
+
+
+def light_snapshots(scene, depsgraph, view_layer=None):
+    """Every visible light as a LightSnapshot in Cycles' units, instanced ones (a lamp in a
+    collection instance) included."""
+    view_layer = view_layer or bpy.context.view_layer
+    lights = [_light_snapshot(ob.name, ob.data, ob.matrix_world) for ob in scene.objects
+              if ob.type == "LIGHT" and ob.visible_get(view_layer=view_layer)]
+    lights += [_light_snapshot(f"{inst.parent.name}/{inst.object.name}", inst.object.data, inst.matrix_world)
+               for inst in depsgraph.object_instances if inst.is_instance and inst.object.type == "LIGHT"]
     return lights
+
+
+def _light_snapshot(name, light, matrix) -> LightSnapshot:
+    m = np.array(matrix, np.float64)
+    axes = m[:3, :3]
+    scale = np.linalg.norm(axes, axis=0)
+    unit = axes / np.maximum(scale, 1e-30)
+    color = np.array(light.color[:3], np.float64)
+    if getattr(light, "use_temperature", False):
+        color = color * np.array(light.temperature_color[:3], np.float64)
+    power = color * light.energy * 2.0 ** light.exposure
+    snap = LightSnapshot(name, light.type, power, position=m[:3, 3].copy(),
+                         direction=-unit[:, 2], axis_u=unit[:, 0], axis_v=unit[:, 1],
+                         samples=light.zenith.shadow_samples,
+                         casts_shadows=bool(light.use_shadow))
+    if light.type in ("POINT", "SPOT"):
+        snap.radius = float(light.shadow_soft_size)
+        snap.soft_falloff = bool(getattr(light, "use_soft_falloff", True))
+        if light.type == "SPOT":
+            snap.spot_size = float(light.spot_size)
+            snap.spot_blend = float(light.spot_blend)
+    elif light.type == "SUN":
+        snap.sun_angle = float(light.angle)
+    elif light.type == "AREA":
+        snap.shape = light.shape
+        snap.size_u = float(light.size) * scale[0]
+        snap.size_v = float(light.size_y if light.shape in ("RECTANGLE", "ELLIPSE") else light.size) * scale[1]
+        snap.spread = float(light.spread)
+        snap.normalize = bool(light.normalize)
+    else:
+        raise BakeError(f"{name}: light type {light.type} is not supported")
+    if not np.all(np.isfinite(snap.position)) or not np.all(np.isfinite(power)):
+        raise BakeError(f"{name}: light transform or power is NaN or infinite")
+    return snap

@@ -190,6 +190,31 @@ def paint_triangles(image, uv_px, values):
     return out.reshape(image.shape)
 
 
+def resample_shared(colors, page_sizes, page, uv_px, scale, offset):
+    """(albedo (H, W, 3), emission (H, W, 3), covered (H, W), texels) on ``page`` of an object that
+    shares its mesh (uv_px (T, 3, 2) its texels there): at each texel its triangles touch, the
+    colours of ``colors`` (surface_colors' pages) at the same point of the mesh, where this
+    object's full UDIM UVs are the baked one's x ``scale`` + ``offset``; nearest texel."""
+    width, height = page_sizes[page]
+    texel = np.unique(rasterize(uv_px.astype(np.float32), width, height).texel)
+    u = (page + (texel % width + 0.5) / width - offset[0]) / scale[0]
+    v = ((texel // width + 0.5) / height - offset[1]) / scale[1]
+    source = np.floor(u).astype(np.int64)
+    albedo, emission = np.zeros((height * width, 3), np.float32), np.zeros((height * width, 3), np.float32)
+    covered = np.zeros(height * width, bool)
+    for p in np.unique(source):
+        if p < 0 or p >= len(colors) or colors[p] is None:
+            continue
+        pick = source == p
+        w, h = page_sizes[p]
+        x = np.clip(((u[pick] - p) * w).astype(np.int64), 0, w - 1)
+        y = np.clip((v[pick] * h).astype(np.int64), 0, h - 1)
+        a, e, c = colors[p]
+        albedo[texel[pick]], emission[texel[pick]], covered[texel[pick]] = a[y, x], e[y, x], c[y, x]
+    shape = (height, width)
+    return albedo.reshape(*shape, 3), emission.reshape(*shape, 3), covered.reshape(shape), texel
+
+
 def surface_colors(scene, objects, pages, page_sizes, uv_layer: str):
     """Per page, (albedo (H, W, 3), emission (H, W, 3), covered (H, W)) of ``objects`` (their
     lightmap UVs written, ``pages`` their page numbers) by Cycles' colour bakes, or None for a page

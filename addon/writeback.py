@@ -16,6 +16,7 @@ import numpy as np
 
 from ..kernels.scene import BakeError
 from . import exr
+from .snapshot import OFFSET_KEY, SCALE_KEY
 
 NODE_PREFIX = "Zenith "
 IMAGE_NAME = "Zenith Lightmap"
@@ -23,6 +24,7 @@ DEFAULT_MATERIAL = "Zenith Default"
 ORIGINAL_UV_KEY = "zenith_original_uv"
 CREATED_UV_KEY = "zenith_created_uv"
 PAGE_KEY = "zenith_page"
+LIGHTMAPPED_KEY = "zenith_lightmapped"  # 1 on objects with a lightmap; the others show their own shader
 ADDED_SLOT_KEY = "zenith_added_slot"
 
 
@@ -75,6 +77,21 @@ def write_uvs(ob, uv_name: str, uv: np.ndarray, loops: np.ndarray, page: int) ->
     mesh.update()
 
 
+def set_uv_transform(ob, scale, offset) -> None:
+    """The object's lightmap UVs are its mesh's x ``scale`` + ``offset`` (2-vectors, UDIM U);
+    the identity leaves no properties behind."""
+    if np.allclose(scale, 1.0, rtol=0, atol=1e-9) and np.allclose(offset, 0.0, rtol=0, atol=1e-9):
+        clear_uv_transform(ob)
+        return
+    ob[SCALE_KEY] = [float(scale[0]) - 1.0, float(scale[1]) - 1.0, 0.0]
+    ob[OFFSET_KEY] = [float(offset[0]), float(offset[1]), 0.0]
+
+
+def clear_uv_transform(ob) -> None:
+    ob.pop(SCALE_KEY, None)
+    ob.pop(OFFSET_KEY, None)
+
+
 def restore_uvs(ob) -> None:
     """Undo write_uvs: remove a map Zenith made, or put the user's values back."""
     mesh = ob.data
@@ -91,6 +108,8 @@ def restore_uvs(ob) -> None:
         del mesh[ORIGINAL_UV_KEY]
     if PAGE_KEY in ob:
         del ob[PAGE_KEY]
+    ob.pop(LIGHTMAPPED_KEY, None)
+    clear_uv_transform(ob)
     mesh.update()
 
 
@@ -117,10 +136,10 @@ def ensure_material_slot(ob) -> None:
     mat = _default_material()
     if len(ob.material_slots) == 0:
         ob.data.materials.append(mat)
-        ob[ADDED_SLOT_KEY] = True
+        ob[ADDED_SLOT_KEY] = "added"
     else:
         ob.material_slots[0].material = mat
-        ob[ADDED_SLOT_KEY] = True
+        ob[ADDED_SLOT_KEY] = "filled"  # the user's empty slot stays, empty again after Clear
 
 
 def insert_zenith_mix(tree, name: str, build, output=None, row: float = -400.0):
@@ -166,6 +185,42 @@ def colour_multiply(nodes, name: str):
     return node
 
 
+def lightmap_uv(tree, uv_name: str):
+    """The output socket of the object's lightmap UVs in ``tree``: the UV map ``uv_name`` x
+    (1 + the object's SCALE_KEY) + its OFFSET_KEY; the nodes are made once."""
+    nodes, links = tree.nodes, tree.links
+    uvnode = nodes.get(NODE_PREFIX + "UV")
+    if uvnode is None:
+        uvnode = nodes.new("ShaderNodeUVMap")
+        uvnode.name = uvnode.label = NODE_PREFIX + "UV"
+    uvnode.uv_map = uv_name
+    moved = nodes.get(NODE_PREFIX + "Lightmap UV")
+    if moved is not None:
+        return moved.outputs["Vector"]
+    attributes = []
+    for key in (SCALE_KEY, OFFSET_KEY):
+        node = nodes.new("ShaderNodeAttribute")
+        node.name = node.label = NODE_PREFIX + key
+        node.attribute_type = "OBJECT"
+        node.attribute_name = key
+        attributes.append(node)
+    scaled = nodes.new("ShaderNodeVectorMath")
+    scaled.name = scaled.label = NODE_PREFIX + "Lightmap UV Scale"
+    scaled.operation = "MULTIPLY_ADD"  # uv x delta + uv
+    links.new(uvnode.outputs["UV"], scaled.inputs[0])
+    links.new(attributes[0].outputs["Vector"], scaled.inputs[1])
+    links.new(uvnode.outputs["UV"], scaled.inputs[2])
+    moved = nodes.new("ShaderNodeVectorMath")
+    moved.name = moved.label = NODE_PREFIX + "Lightmap UV"
+    moved.operation = "ADD"
+    links.new(scaled.outputs["Vector"], moved.inputs[0])
+    links.new(attributes[1].outputs["Vector"], moved.inputs[1])
+    x, y = uvnode.location
+    for k, node in enumerate((*attributes, scaled, moved)):
+        node.location = (x + 40 * k, y - 160 - 40 * k)
+    return moved.outputs["Vector"]
+
+
 def wire_material(mat, image, uv_name: str, show_baked: bool) -> None:
     """Add (or update) the Zenith nodes: Output <- Mix(original, Emission(albedo x lightmap))."""
 
@@ -180,16 +235,39 @@ def wire_material(mat, image, uv_name: str, show_baked: bool) -> None:
         emission = nodes.new("ShaderNodeEmission")
         emission.name = emission.label = NODE_PREFIX + "Emission"
         emission.inputs["Strength"].default_value = 1.0
-        links.new(uvnode.outputs["UV"], tex.inputs["Vector"])
         links.new(tex.outputs["Color"], multiply.inputs[7])
         links.new(multiply.outputs[2], emission.inputs["Color"])
         return emission.outputs["Emission"], multiply, (uvnode, tex, multiply, emission)
 
     tree = mat.node_tree
     mix = insert_zenith_mix(tree, "Mix", build)
-    tree.nodes[NODE_PREFIX + "UV"].uv_map = uv_name
-    tree.nodes[NODE_PREFIX + "Lightmap"].image = image
+    _gate_by_object(tree, mix)
+    tex = tree.nodes[NODE_PREFIX + "Lightmap"]
+    tree.links.new(lightmap_uv(tree, uv_name), tex.inputs["Vector"])
+    tex.image = image
     mix.inputs["Fac"].default_value = 1.0 if show_baked else 0.0
+
+
+def _gate_by_object(tree, mix) -> None:
+    """Between the baked light and the mix: per object, the baked light where the object has a
+    lightmap (LIGHTMAPPED_KEY, read by an Attribute node of type Object), else the user's own
+    shader, so an instance, curve or shadow-only object sharing the material shows its own."""
+    nodes, links = tree.nodes, tree.links
+    if nodes.get(NODE_PREFIX + "Lightmapped") is not None or not mix.inputs[2].links:
+        return
+    baked = mix.inputs[2].links[0].from_socket
+    gate = nodes.new("ShaderNodeMixShader")
+    gate.name = gate.label = NODE_PREFIX + "Lightmapped"
+    flag = nodes.new("ShaderNodeAttribute")
+    flag.name = flag.label = NODE_PREFIX + LIGHTMAPPED_KEY
+    flag.attribute_type, flag.attribute_name = "OBJECT", LIGHTMAPPED_KEY
+    links.new(flag.outputs["Fac"], gate.inputs["Fac"])
+    if mix.inputs[1].links:
+        links.new(mix.inputs[1].links[0].from_socket, gate.inputs[1])
+    links.new(baked, gate.inputs[2])
+    links.new(gate.outputs["Shader"], mix.inputs[2])
+    x, y = mix.location
+    gate.location, flag.location = (x, y - 160.0), (x - 200.0, y - 260.0)
 
 
 def _wire_albedo(tree, multiply, original):
@@ -249,6 +327,20 @@ def unwire_material(mat) -> None:
         tree.nodes.remove(node)
 
 
+def _remove_default_material(ob) -> None:
+    """Undo ensure_material_slot: empty the slot it filled, or remove the slot it added (the mesh's
+    materials.clear(), since pop leaves the object's slot behind)."""
+    mesh = ob.data
+    index = next((i for i, m in enumerate(mesh.materials) if m and m.name == DEFAULT_MATERIAL), None)
+    if index is not None and ob[ADDED_SLOT_KEY] == "filled":
+        ob.material_slots[index].material = None
+    elif index is not None and len(mesh.materials) == 1:
+        mesh.materials.clear()
+    elif index is not None:
+        mesh.materials.pop(index=index)
+    del ob[ADDED_SLOT_KEY]
+
+
 def clear_lightmaps(scene) -> int:
     """Put materials, UV maps and the lightmap image back as they were before Zenith.  Returns the
     objects cleared."""
@@ -258,11 +350,7 @@ def clear_lightmaps(scene) -> int:
             continue
         touched = PAGE_KEY in ob or CREATED_UV_KEY in ob.data or ORIGINAL_UV_KEY in ob.data
         if ADDED_SLOT_KEY in ob:
-            mesh = ob.data
-            index = next((i for i, m in enumerate(mesh.materials) if m and m.name == DEFAULT_MATERIAL), None)
-            if index is not None:
-                mesh.materials.pop(index=index)
-            del ob[ADDED_SLOT_KEY]
+            _remove_default_material(ob)
         if touched:
             restore_uvs(ob)
             count += 1

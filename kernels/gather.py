@@ -189,7 +189,8 @@ class GatherHits:
         """The centres' E / pi from the radiance (H, 3) arriving along the rays that hit (a
         ray that misses brings 0)."""
         owner = self.ray // self.rays
-        value = np.stack([np.bincount(owner, radiance[:, c], minlength=self.count) for c in range(3)], axis=1)
+        value = np.stack([np.bincount(owner, radiance[:, c], minlength=self.count) for c in range(3)],
+                         axis=1).astype(np.float64)  # (bincount of no hits is int)
         value /= self.rays
         scalar = radiance.mean(axis=1)
         square = np.bincount(owner, scalar * scalar, minlength=self.count) / self.rays

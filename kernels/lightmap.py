@@ -80,27 +80,60 @@ def check_meshes(meshes: list[MeshSnapshot], warnings: list) -> list[MeshSnapsho
     return kept
 
 
+FRAME_STEP = 1.0 / 64.0  # metres: a dyadic step, so moving a level by whole steps moves its frame exactly
+
+
+def local_frame(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings):
+    """The scene moved so the centre of its meshes' bounds (to FRAME_STEP) is the origin: rays,
+    texels and photons are float32, whose steps at 200 km are 1.6 cm, so a level's light would
+    otherwise depend on where it sits; moved by whole steps it now bakes the same values.
+    Returns the moved (meshes, lights, settings); directions are unchanged."""
+    finite = [m.positions for m in meshes if len(m.positions) and np.all(np.isfinite(m.positions))]
+    if not finite:
+        return meshes, lights, settings
+    low = np.min([p.min(axis=0) for p in finite], axis=0)
+    high = np.max([p.max(axis=0) for p in finite], axis=0)
+    origin = np.round((low + high) / 2 / FRAME_STEP) * FRAME_STEP
+    if not origin.any():
+        return meshes, lights, settings
+    moved_meshes = [copy.copy(m) for m in meshes]
+    for m in moved_meshes:
+        m.positions = m.positions - origin
+    moved_lights = [copy.copy(l) for l in lights]
+    for l in moved_lights:
+        l.position = np.asarray(l.position, np.float64) - origin
+    if settings.focus is not None:
+        settings = copy.copy(settings)
+        settings.focus = tuple(np.asarray(settings.focus, np.float64) - origin)
+    return moved_meshes, moved_lights, settings
+
+
 MAX_TEXELS = 40_000_000  # about 100 GB at the bake's ~2.5 KB per texel: past any machine it runs on
 
 
-def check_texel_budget(meshes: list[MeshSnapshot], settings: BakeSettings) -> None:
-    """One BakeError, before any unwrap, where the texel density asks for more than a page can
-    hold (a triangle wider than a page) or more texels than a bake can hold."""
-    total = 0.0
-    for m in meshes:
-        if not m.bake or len(m.triangles) == 0:
-            continue
-        density = settings.texel_density * m.resolution_scale
-        corners = m.positions[m.triangles]
-        edge = float(np.max(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2)))
-        if edge * density > settings.page_size:
-            raise BakeError(f"{m.name}: a triangle {edge:.4g} m across needs {edge * density:.3g} texels at "
-                            f"{density:.4g} texels/m, more than a page ({settings.page_size}); lower the "
-                            f"texel density or the object's Resolution Scale")
-        total += float(m.triangle_areas().sum()) * density ** 2
+def mesh_density(m: MeshSnapshot, settings: BakeSettings) -> tuple[float, str | None]:
+    """The texels per metre ``m`` is unwrapped at, and a warning where that is lower than asked:
+    a triangle wider than a page would make xatlas chart it larger than any page (at
+    extremes, a crash), so the density drops until the largest fits."""
+    density = settings.texel_density * m.resolution_scale
+    if len(m.triangles) == 0:
+        return density, None
+    corners = m.positions[m.triangles]
+    edge = float(np.max(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2)))
+    fits = 0.5 * settings.page_size / max(edge, TINY)
+    if density <= fits:
+        return density, None
+    return fits, (f"{m.name}: a triangle {edge:.4g} m across would need {edge * density:.3g} texels at "
+                  f"{density:.4g} texels/m, more than a page ({settings.page_size}); unwrapped at {fits:.4g} "
+                  f"texels/m")
+
+
+def check_texel_budget(meshes: list[MeshSnapshot], densities: list[float]) -> None:
+    """One BakeError, before any unwrap, where the bake would need more texels than it can hold."""
+    total = sum(float(m.triangle_areas().sum()) * d ** 2 for m, d in zip(meshes, densities) if m.bake)
     if total > MAX_TEXELS:
-        raise BakeError(f"about {total / 1e6:.3g} million texels at {settings.texel_density:.4g} texels/m, more "
-                        f"than a bake can hold ({MAX_TEXELS // 1_000_000} million); lower the texel density")
+        raise BakeError(f"about {total / 1e6:.3g} million texels, more than a bake can hold "
+                        f"({MAX_TEXELS // 1_000_000} million); lower the texel density")
 
 
 def usable_triangles(mesh: MeshSnapshot) -> np.ndarray:
@@ -409,7 +442,11 @@ def bake_scene(meshes: list[MeshSnapshot], lights: list[LightSnapshot], sky, war
     if not targets:
         raise BakeError("nothing to bake: no visible mesh object with faces is included in the bake")
     usable = {id(m): usable_triangles(m) for m in meshes}
-    dropped = sum(int((~usable[id(m)]).sum()) for m in targets)
+    empty = [m.name for m in targets if not usable[id(m)].any()]
+    if empty:
+        warnings.append(f"{', '.join(empty[:5])}{' ...' if len(empty) > 5 else ''}: every face has zero area, "
+                        "so no texels")
+    dropped = sum(int((~usable[id(m)]).sum()) for m in targets if usable[id(m)].any())
     if dropped:
         warnings.append(f"{dropped} zero-area or degenerate triangles get no texels")
     emissive_tris = []
@@ -650,6 +687,7 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
     Raises BakeError on bad input, Cancelled on cancel.
     """
     validate_settings(settings)
+    meshes, lights, settings = local_frame(meshes, lights, settings)
     warnings: list[str] = []
     run = BakeRun(settings, np.random.default_rng(settings.seed), Phases(progress), cancelled, cache_dir)
     phases = run.phases
@@ -726,7 +764,9 @@ class Layout:
     """Where every object's lightmap lives.
 
     pages: (width, height) per page.  uv: per object (T, 3, 2) float32 in [0, 1]
-    of its page, or None for an object that could not be laid out.
+    of its page, or None for an object that could not be laid out.  shared: per object None,
+    or (reference, scale (2,), offset (2,)) where it shares the reference's unwrap: its page UVs
+    are the reference's page UVs x scale + offset.
     """
 
     pages: list
@@ -736,6 +776,46 @@ class Layout:
     density: list
     unwrapped: int
     warnings: list
+    shared: list = field(default_factory=list)
+
+
+def layout_references(meshes: list[MeshSnapshot]) -> list[int]:
+    """Per mesh, the mesh whose unwrap it uses: itself, or the smallest (in texels) of the meshes
+    with its ``shared_layout`` key, so every other one is the same unwrap scaled up."""
+    size = [np.sqrt(m.world_area()) * m.resolution_scale for m in meshes]
+    best: dict = {}
+    for i, m in enumerate(meshes):
+        if m.shared_layout is not None and (m.shared_layout not in best or size[i] < size[best[m.shared_layout]]):
+            best[m.shared_layout] = i
+    return [best[m.shared_layout] if m.shared_layout is not None else i for i, m in enumerate(meshes)]
+
+
+def _mesh_chart(m: MeshSnapshot, density: float, settings: BakeSettings, cache_dir, warnings: list):
+    """(chart (T, 3, 2) in texels, rect (w, h), kept, density, unwrapped now) of one mesh."""
+    ok = usable_triangles(m)
+    if m.lightmap_uv is not None:
+        own = _own_page_size(m, ok, settings)
+        if atlas.existing_uv_is_valid(m.lightmap_uv, ok, own):
+            return m.lightmap_uv * own, (own, own), True, density, False
+        warnings.append(f"{m.name}: its lightmap UVs overlap or leave [0, 1]; unwrapped anew")
+    key = m.content_key(density, settings.padding, settings.page_size)
+    chart = atlas.unwrap(m.positions, m.triangles, density, settings.padding, settings.page_size, cache_dir, key)
+    if chart.density < density * 0.999:
+        warnings.append(f"{m.name}: texel density lowered to {chart.density:.3g}/m to fit one page")
+    return chart.uv, (chart.width, chart.height), False, chart.density, not chart.from_cache
+
+
+def _scaled_chart(m: MeshSnapshot, ref: MeshSnapshot, made, settings: BakeSettings, warnings: list):
+    """The reference's chart ``made`` scaled to ``m``'s size (its area and Resolution Scale),
+    at most a page: (chart, rect, kept, density, factor)."""
+    chart, (w, h), kept, density, _ = made
+    factor = np.sqrt(m.world_area() / max(ref.world_area(), TINY)) * m.resolution_scale / ref.resolution_scale
+    fits = settings.page_size / max(w, h, 1)
+    if factor > fits:
+        warnings.append(f"{m.name}: texel density lowered to {density * fits / factor:.3g}/m to fit one page")
+        factor = fits
+    rect = (min(int(np.ceil(w * factor)), settings.page_size), min(int(np.ceil(h * factor)), settings.page_size))
+    return chart * np.float32(factor), rect, kept, density * factor, factor
 
 
 def layout(meshes: list[MeshSnapshot], settings: BakeSettings, cache_dir: str | None = None,
@@ -744,49 +824,44 @@ def layout(meshes: list[MeshSnapshot], settings: BakeSettings, cache_dir: str | 
 
     A mesh whose ``lightmap_uv`` is valid (inside [0, 1], no two triangles on
     one texel) keeps its unwrap, scaled to the texel density; the others are
-    unwrapped by xatlas (cached by content).  Degenerate triangles keep
-    whatever UVs xatlas gives them; they get no texels.
+    unwrapped by xatlas (cached by content).  Meshes with one ``shared_layout`` key share
+    one unwrap, each in its own region (Unity's lightmap scale and offset).  Degenerate
+    triangles keep whatever UVs xatlas gives them; they get no texels.
     """
     validate_settings(settings)
-    check_texel_budget(meshes, settings)
     warnings: list[str] = []
-    rects, charts, kept, densities = [], [], [], []
-    unwrapped = 0
+    fitted = [mesh_density(m, settings) for m in meshes]
+    warnings += [w for _, w in fitted if w]
+    check_texel_budget(meshes, [d for d, _ in fitted])
+    reference = layout_references(meshes)
+    made, factor = {}, [1.0] * len(meshes)
     for i, m in enumerate(meshes):
-        ok = usable_triangles(m)
-        density = settings.texel_density * m.resolution_scale
-        own = None
-        if m.lightmap_uv is not None:
-            own = _own_page_size(m, ok, settings)
-            if not atlas.existing_uv_is_valid(m.lightmap_uv, ok, own):
-                warnings.append(f"{m.name}: its lightmap UVs overlap or leave [0, 1]; unwrapped anew")
-                own = None
-        if own is not None:
-            charts.append(m.lightmap_uv * own)
-            rects.append((own, own))
-            kept.append(True)
-            densities.append(density)
-        else:
-            key = m.content_key(density, settings.padding, settings.page_size)
-            chart = atlas.unwrap(m.positions, m.triangles, density, settings.padding,
-                                 settings.page_size, cache_dir, key)
-            unwrapped += not chart.from_cache
-            if chart.density < density * 0.999:
-                warnings.append(f"{m.name}: texel density lowered to {chart.density:.3g}/m to fit one page")
-            charts.append(chart.uv)
-            rects.append((chart.width, chart.height))
-            kept.append(False)
-            densities.append(chart.density)
+        if reference[i] == i:
+            made[i] = _mesh_chart(m, fitted[i][0], settings, cache_dir, warnings)
         if progress:
             progress("unwrap", (i + 1) / len(meshes))
+    for i, m in enumerate(meshes):
+        if reference[i] != i:
+            chart, rect, kept, density, factor[i] = _scaled_chart(m, meshes[reference[i]], made[reference[i]],
+                                                                  settings, warnings)
+            made[i] = (chart, rect, kept, density, False)
+    charts, rects, kept, densities = ([made[i][k] for i in range(len(meshes))] for k in range(4))
     placements, pages = atlas.pack_rectangles(rects, settings.page_size)
-    uvs, page_of = [], []
-    for chart, place in zip(charts, placements):
-        width, height = pages[place.page]
-        uvs.append(((chart + np.array([place.x, place.y], np.float32)) / np.array([width, height], np.float32))
-                   .astype(np.float32))
+    uvs, page_of, shared = [], [], []
+    for i, (chart, place) in enumerate(zip(charts, placements)):
+        size = np.array(pages[place.page], np.float32)
+        uvs.append(((chart + np.array([place.x, place.y], np.float32)) / size).astype(np.float32))
         page_of.append(place.page)
-    return Layout(pages, page_of, uvs, kept, densities, unwrapped, warnings)
+        r = reference[i]
+        if r == i:
+            shared.append(None)
+            continue
+        ref_place, ref_size = placements[r], np.array(pages[placements[r].page], np.float64)
+        scale = factor[i] * ref_size / size
+        offset = (np.array([place.x, place.y]) - factor[i] * np.array([ref_place.x, ref_place.y])) / size
+        shared.append((r, scale, offset))
+    unwrapped = sum(made[i][4] for i in range(len(meshes)) if reference[i] == i)
+    return Layout(pages, page_of, uvs, kept, densities, unwrapped, warnings, shared)
 
 
 def _own_page_size(mesh: MeshSnapshot, ok: np.ndarray, settings: BakeSettings) -> int:

@@ -91,6 +91,16 @@ def rasterize_centres(uv_px: np.ndarray, width: int, height: int):
     return np.concatenate(tris), np.concatenate(texels)
 
 
+def shared_texel_fraction(uv_px: np.ndarray, width: int, height: int) -> float:
+    """The fraction of the texel centres inside ``uv_px``'s (T, 3, 2) triangles that lie inside
+    more than one: 0 for a lightmap unwrap, about 1/2 for a mesh whose copies (an Array or Mirror
+    modifier's) repeat its UVs."""
+    _, texel = rasterize_centres(uv_px, width, height)
+    if len(texel) == 0:
+        return 0.0
+    return 1.0 - len(np.unique(texel)) / len(texel)
+
+
 @dataclass
 class Coverage:
     """Covered texels of one page.

@@ -107,16 +107,17 @@ def test_no_nan_or_inf_reaches_a_file(zenith, tmp_path):
     assert not (tmp_path / "bad.exr").exists()
 
 
-def test_a_surface_too_big_for_a_page_fails_before_the_unwrap(zenith, empty_scene, tmp_path):
-    """A 100 km plane ended the process with a segmentation fault."""
-    from bl_ext.user_default.zenith.kernels.scene import BakeError
-
+def test_a_surface_too_big_for_a_page_bakes_at_a_density_that_fits(zenith, empty_scene, tmp_path):
+    """A 100 km plane ended the process with a segmentation fault (xatlas charting it far larger
+    than any page); now its density drops, with a warning, before xatlas sees it."""
     plane("Plain", (1e5, 1e5), (0, 0, 0), material=diffuse_material("Grass"))
     add_light("SUN")
     started = time.perf_counter()
-    with pytest.raises(BakeError, match=r"Plain: a triangle 1\.414e\+05 m across needs .* more than a page"):
-        _bake(tmp_path)
-    assert time.perf_counter() - started < 10
+    page, warnings = _bake(tmp_path)
+    assert time.perf_counter() - started < 30
+    assert np.isfinite(page).all() and page.max() > 0
+    assert any(w.startswith("Plain: a triangle 1.414e+05 m across would need") and "unwrapped at" in w
+               for w in warnings), warnings
 
 
 def _cli(*args, cwd):
@@ -151,7 +152,8 @@ def test_the_command_line_checks_its_paths_and_numbers_before_baking(zenith, emp
         assert run.returncode == 1 and _last_line(run) == message
         assert not out.exists()  # nothing baked, nothing written
     huge = _cli("bake", str(blend), "--preset", "draft", "--output", str(out), "--texel-density", "1e6", cwd=tmp_path)
-    assert huge.returncode == 1 and "more than a page" in _last_line(huge)
+    assert huge.returncode == 0, huge.stderr[-1500:]
+    assert "zenith: warning: Floor: a triangle 5.657 m across would need 5.66e+06 texels" in huge.stderr
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
@@ -179,3 +181,55 @@ def test_a_signal_cancels_the_bake_and_leaves_everything_as_it_was(zenith, empty
     assert "Traceback" not in rest
     assert (_digest(out / "Scene_lightmap.1001.exr"), _digest(blend)) == before
     assert not [n for n in os.listdir(out) if ".partial" in n]
+
+
+def test_a_level_far_from_the_origin_bakes_the_light_it_bakes_at_the_origin(zenith, empty_scene, tmp_path):
+    """The courtyard moved 20 km and 200 km along x and y baked 3.3% and 19% differently (and
+    5.5% too bright).  Baked in a frame at its own centre it differs from its bake at the origin
+    by a fraction of what another seed changes: at 20 km by float rounding only; at 200 km Blender
+    itself keeps object locations in float32, 1/64 m apart there, so the boxes really move by
+    up to 8 mm against the floor."""
+    from bl_ext.user_default.zenith.addon import exr
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from scenes import small_room
+
+    small_room()
+    for kind in ("POINT", "SPOT", "SUN", "AREA_SQUARE"):
+        add_light(kind)
+    bpy.context.scene.zenith.texel_density = 6.0
+
+    def bake(name, seed=1):
+        BakeJob(bpy.context, "draft", str(tmp_path / name), bounces=1, overrides={"seed": seed}).run_blocking()
+        return exr.read_exr(str(tmp_path / name / "Scene_lightmap.1001.exr"))[..., :3]
+
+    def rel(a, b):
+        return float(np.sqrt(np.mean((a - b) ** 2)) / b.mean())
+
+    home = bake("home")
+    seed_noise = rel(bake("seed", seed=2), home)
+    moved = 0.0
+    for distance, bound in ((2e4, 0.1), (2e5, 0.5)):
+        for ob in bpy.context.scene.objects:
+            ob.location.x += distance - moved
+            ob.location.y += distance - moved
+        moved = distance
+        away = bake(f"at {distance:.0f} m")
+        print(f"{distance / 1e3:.0f} km: {rel(away, home):.5f} from the bake at the origin (another seed: "
+              f"{seed_noise:.4f}); mean {away.mean() / home.mean():.5f}")
+        assert rel(away, home) < bound * seed_noise
+        assert abs(away.mean() / home.mean() - 1) < 1e-3
+
+
+def test_a_mesh_whose_faces_all_have_zero_area_is_named_and_the_rest_bakes(zenith, empty_scene, tmp_path):
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from scenes import plane
+
+    plane("Floor", (2, 2), (0, 0, 0))
+    mesh = bpy.data.meshes.new("Flat")
+    mesh.from_pydata([(0, 0, 1), (1, 0, 1), (2, 0, 1), (3, 0, 1)], [], [(0, 1, 2), (1, 2, 3)])
+    bpy.context.scene.collection.objects.link(bpy.data.objects.new("Collinear", mesh))
+    bpy.ops.object.light_add(type="SUN")
+    job = BakeJob(bpy.context, "draft", str(tmp_path), bounces=0)
+    report = job.run_blocking()
+    assert "Collinear: every face has zero area, so no texels" in report["warnings"]
+    assert all(np.all(np.isfinite(p)) for p in job.result.pages)

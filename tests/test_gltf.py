@@ -135,24 +135,28 @@ def _serve(folder):
     return server
 
 
-def browser_pixels(site, model, width, height):
-    """The viewer's linear float render of ``model`` from its first camera: (H, W, 4), rows from the top."""
+def browser_pixels(site, model, width, height, attempts=3):
+    """The viewer's linear float render of ``model`` from its first camera: (H, W, 4), rows from
+    the top.  Headless chromium dumps the page when its virtual time runs out; on a busy
+    machine the textures may not have decoded by then, so it tries again with more time."""
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
         pytest.skip("chromium not found: apt-get install chromium (.ci/run does)")
     server = _serve(site)
+    url = f"http://127.0.0.1:{server.server_address[1]}/index.html?model={model}&width={width}&height={height}&readback=1"
     try:
-        url = f"http://127.0.0.1:{server.server_address[1]}/index.html?model={model}&width={width}&height={height}&readback=1"
-        run = subprocess.run([chromium, "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
-                              "--enable-unsafe-swiftshader", "--disable-gpu-sandbox", "--virtual-time-budget=30000",
-                              f"--window-size={width},{height}", "--dump-dom", url],
-                             capture_output=True, text=True, timeout=180)
+        for attempt in range(attempts):
+            run = subprocess.run([chromium, "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
+                                  "--enable-unsafe-swiftshader", "--disable-gpu-sandbox",
+                                  f"--virtual-time-budget={30000 * 4 ** attempt}", f"--window-size={width},{height}",
+                                  "--dump-dom", url], capture_output=True, text=True, timeout=300)
+            start = run.stdout.find('<pre id="pixels">')
+            if start >= 0:
+                break
     finally:
         server.shutdown()
-    dom = run.stdout
-    start = dom.find('<pre id="pixels">')
-    assert start >= 0, f"the viewer wrote no pixels: {dom[-400:]} {run.stderr[-800:]}"
-    text = dom[start + len('<pre id="pixels">'):dom.index("</pre>", start)]
+    assert start >= 0, f"the viewer wrote no pixels: {run.stdout[-300:]} {run.stderr[-600:]}"
+    text = run.stdout[start + len('<pre id="pixels">'):run.stdout.index("</pre>", start)]
     return np.frombuffer(base64.b64decode(text), np.float32).reshape(height, width, 4)
 
 
@@ -218,3 +222,60 @@ def test_the_command_line_bakes_and_exports_in_one_run_and_fails_in_one_line(zen
     assert baked.returncode == 0, baked.stderr
     data = glb_json(tmp_path / "level.glb")
     assert {m["extensions"]["MOZ_lightmap"]["extras"]["encoding"] for m in data["materials"]} == {"rgbm"}
+
+
+def glb_accessor(path, data, index):
+    """Accessor ``index`` of a .glb file as a float32 array (count, components)."""
+    with open(path, "rb") as f:
+        raw = f.read()
+    length = struct.unpack("<I", raw[12:16])[0]
+    binary = raw[20 + length + 8:]
+    accessor = data["accessors"][index]
+    view_ = data["bufferViews"][accessor["bufferView"]]
+    start = view_.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    width = {"VEC2": 2, "VEC3": 3}[accessor["type"]]
+    return np.frombuffer(binary, np.float32, accessor["count"] * width, start).reshape(-1, width)
+
+
+def test_objects_that_share_a_mesh_export_each_with_its_own_lightmap_uvs(zenith, empty_scene, tmp_path):
+    """Linked duplicates share one Blender mesh; each node's exported Lightmap TEXCOORD is its
+    own region (the shared UVs moved by its lightmap scale and offset), so a glTF client shows
+    each its own light."""
+    from bl_ext.user_default.zenith.addon import snapshot
+    from scenes import box, diffuse_material
+
+    first = box("First", (1, 1, 1), (0, 0, 0), material=diffuse_material("Kit"))
+    copies = [first]
+    for k in (1, 2):
+        ob = bpy.data.objects.new(f"Copy {k}", first.data)
+        bpy.context.scene.collection.objects.link(ob)
+        ob.location, ob.scale = (3 * k, 0, 0), (1 + k, 1 + k, 1 + k)
+        copies.append(ob)
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    bpy.context.scene.collection.objects.link(sun)
+    assert bpy.ops.zenith.bake(output=str(tmp_path / "lightmaps")) == {"FINISHED"}
+    glb = str(tmp_path / "shared.glb")
+    assert bpy.ops.export_scene.gltf(filepath=glb, export_format="GLB") == {"FINISHED"}
+    data = glb_json(glb)
+    layer = first.data.uv_layers.find("Lightmap")
+    shared = np.empty(len(first.data.loops) * 2, np.float32)
+    first.data.uv_layers["Lightmap"].uv.foreach_get("vector", shared)
+    regions = []
+    for node in data["nodes"]:
+        if "mesh" not in node:
+            continue
+        ob = bpy.data.objects[node["name"]]
+        scale, offset = snapshot.uv_transform(ob)
+        own = shared.reshape(-1, 2) * scale + offset
+        (primitive,) = data["meshes"][node["mesh"]]["primitives"]
+        uv = glb_accessor(glb, data, primitive["attributes"][f"TEXCOORD_{layer}"])
+        uv = uv * np.array([1.0, -1.0]) + np.array([0.0, 1.0])  # glTF's V runs down
+        # The exporter splits corners by UV seams; each exported UV is one of the object's own.
+        nearest = np.min(np.linalg.norm(uv[:, None] - own[None], axis=2), axis=1)
+        assert nearest.max() < 1e-5, node["name"]
+        regions.append((uv.min(axis=0), uv.max(axis=0)))
+    assert len(regions) == 3
+    for i in range(3):
+        for j in range(i + 1, 3):
+            (lo_i, hi_i), (lo_j, hi_j) = regions[i], regions[j]
+            assert np.any(hi_i <= lo_j + 1e-6) or np.any(hi_j <= lo_i + 1e-6), "regions overlap"

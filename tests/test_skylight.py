@@ -405,6 +405,7 @@ def test_prt_node_group_relights_the_material_when_the_time_of_day_changes(zenit
     lightmap = writeback.load_lightmap_image(first_tile)
     material = floor.material_slots[0].material
     writeback.wire_material(material, lightmap, "UVMap", show_baked=True)
+    floor[writeback.LIGHTMAPPED_KEY] = 1.0  # as a bake marks the objects it gave a lightmap
     sky_prt.wire_prt(material, images, "UVMap", bands=3, coloured=coloured)
     sky_prt.wire_prt(material, images, "UVMap", bands=3, coloured=coloured)  # idempotent
     assert sum(n.bl_idname == "ShaderNodeGroup" for n in material.node_tree.nodes) == 1

@@ -273,3 +273,19 @@ def test_materials_whose_light_the_bounces_leave_out_are_named_in_a_warning(zeni
     assert len(layered) == 1 and "Varnish.001" in layered[0] and "Brass" not in layered[0]
     assert not any("Varnish" in w and "Varnish.001" not in w for w in found)
     assert warnings(0) == []
+
+
+def test_clear_leaves_material_slots_as_they_were(empty_scene, tmp_path):
+    """An object with no material, and one with an empty slot, show their light through Zenith's
+    default material; Clear takes it away and leaves each with the slots it had."""
+    bare = plane("Bare", (2, 2), (0, 0, 0))
+    empty_slot = plane("Empty Slot", (2, 2), (3, 0, 0))
+    empty_slot.data.materials.append(None)
+    add_light("SUN")
+    assert bpy.ops.zenith.bake(output=str(tmp_path)) == {"FINISHED"}
+    assert [s.material.name for s in bare.material_slots] == ["Zenith Default"]
+    assert [s.material.name for s in empty_slot.material_slots] == ["Zenith Default"]
+    bpy.ops.zenith.clear()
+    assert len(bare.material_slots) == 0 and len(bare.data.materials) == 0
+    assert [s.material for s in empty_slot.material_slots] == [None]
+    assert "Zenith Default" not in bpy.data.materials

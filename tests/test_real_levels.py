@@ -1,0 +1,173 @@
+"""Levels built the way artists build them: shared meshes, collection instances, curves and text,
+modifiers that copy a mesh."""
+
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+from scenes import box, diffuse_material, plane
+from view import add_cameras, lightmap_views, show_only
+
+SUN = 3.0  # W/m^2, straight down: an unshadowed up-facing texel holds SUN / pi
+
+
+def sun_down(strength=SUN):
+    data = bpy.data.lights.new("Sun", "SUN")
+    data.energy = strength
+    data.angle = 0.0
+    ob = bpy.data.objects.new("Sun", data)
+    bpy.context.scene.collection.objects.link(ob)
+    return ob
+
+
+def bake(tmp_path, preset="draft"):
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    job = BakeJob(bpy.context, preset, str(tmp_path), bounces=0)
+    report = job.run_blocking()
+    return job, report
+
+
+def texel_at(job, name, point):
+    """The baked value (3,) of object ``name`` at world ``point`` (on one of its triangles)."""
+    m = next(m for m in job.meshes if m.name == name)
+    p = np.asarray(point, np.float64)
+    for t, tri in enumerate(m.triangles):
+        a, b, c = m.positions[tri]
+        n = np.cross(b - a, c - a)
+        if abs(np.dot(p - a, n)) > 1e-6 * np.linalg.norm(n):
+            continue
+        area = np.dot(n, n)
+        w = np.array([np.dot(np.cross(c - b, p - b), n), np.dot(np.cross(a - c, p - c), n),
+                      np.dot(np.cross(b - a, p - a), n)]) / area
+        if np.all(w >= 0):
+            uv = w @ m.lightmap_uv[t]
+            page = job.result.pages[m.page]
+            h, w_ = page.shape[:2]
+            return page[min(int(uv[1] * h), h - 1), min(int(uv[0] * w_), w_ - 1), :3]
+    raise AssertionError(f"{point} is on no triangle of {name}")
+
+
+def camera_pixel(rgba, camera, point):
+    """The mean colour (3,) of the 3 x 3 pixels of ``rgba`` (rows from the top) around ``point``."""
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+
+    x, y, _ = world_to_camera_view(bpy.context.scene, camera, Vector(point))
+    height, width = rgba.shape[:2]
+    row, col = int((1 - y) * height), int(x * width)
+    return rgba[row - 1:row + 2, col - 1:col + 2, :3].mean(axis=(0, 1))
+
+
+def test_objects_that_share_a_mesh_each_show_their_own_light(zenith, empty_scene, tmp_path):
+    """Two boxes of one mesh, one under a roof: each its own texels, seen so through its material."""
+    mat = diffuse_material("Kit", (0.8, 0.8, 0.8))
+    lit = box("Lit", (1, 1, 1), (0, 0, 0), material=mat)  # its mesh centred on its origin
+    lit.location = (-2, 0, 0.5)
+    shaded = bpy.data.objects.new("Shaded", lit.data)  # a linked duplicate (Alt+D)
+    bpy.context.scene.collection.objects.link(shaded)
+    shaded.location = (2, 0, 0.5)
+    shaded.scale = (1.5, 1.5, 1.5)  # larger: its region is the shared unwrap scaled up
+    roof = plane("Roof", (3, 3), (2, 0, 3), material=mat)
+    roof.visible_camera = False  # the camera looks through it at the shaded box
+    sun_down()
+    job, report = bake(tmp_path)
+    assert {"Lit", "Shaded", "Roof"} <= set(report["baked_objects"])
+    assert not any("shares its mesh" in w for w in report["warnings"])
+    on_lit = texel_at(job, "Lit", (-2, 0, 1.0))
+    on_shaded = texel_at(job, "Shaded", (2, 0, 0.5 + 0.75))
+    assert np.allclose(on_lit, SUN / math.pi, rtol=0.02), on_lit
+    assert np.all(on_shaded < 0.02 * SUN / math.pi), on_shaded
+    # Through the materials (one mesh, one material, one UV map): Cycles reads each object's
+    # lightmap scale and offset, so the lit top is bright and the shaded one dark.
+    camera = add_cameras([((0, -0.01, 9), (0, 0, 0))], lens=30)[0]
+    show_only([lit, shaded])
+    rgba, _ = lightmap_views([camera], str(tmp_path), resolution=(160, 120), normals=False)[0]
+    assert np.allclose(camera_pixel(rgba, camera, (-2, 0, 1.0)), 0.8 * SUN / math.pi, rtol=0.05)
+    assert np.all(camera_pixel(rgba, camera, (2, 0, 1.25)) < 0.05 * SUN / math.pi)
+    bpy.ops.zenith.clear()
+    assert "zenith_lightmap_scale" not in shaded and "zenith_lightmap_offset" not in shaded
+
+
+def test_instances_curves_and_text_cast_shadows_and_are_named(zenith, empty_scene, tmp_path):
+    mat = diffuse_material("Ground")
+    ground = plane("Ground", (12, 12), (0, 0, 0), material=mat)
+    kit = bpy.data.collections.new("Kit")  # not in the scene: only its instance is
+    piece = plane("Plate", (1.2, 1.2), (0, 0, 0), material=mat)
+    bpy.context.scene.collection.objects.unlink(piece)
+    kit.objects.link(piece)
+    empty = bpy.data.objects.new("Kit Instance", None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", kit
+    empty.location = (-3, 0, 2)
+    bpy.context.scene.collection.objects.link(empty)
+    bpy.ops.curve.primitive_bezier_circle_add(radius=0.6, location=(3, 0, 2))
+    disc = bpy.context.object
+    disc.data.dimensions, disc.data.fill_mode = "2D", "BOTH"
+    bpy.ops.object.text_add(location=(0, 3, 2))
+    bpy.context.object.data.body = "ZENITH"
+    sun_down()
+    job, report = bake(tmp_path)
+    assert np.allclose(texel_at(job, "Ground", (0, -3, 0)), SUN / math.pi, rtol=0.02)
+    assert np.all(texel_at(job, "Ground", (-3, 0, 0)) < 0.02 * SUN / math.pi)  # under the instance
+    assert np.all(texel_at(job, "Ground", (3, 0, 0)) < 0.02 * SUN / math.pi)  # under the curve
+    shadows = report["shadows_only_objects"]
+    assert {"Kit Instance/Plate", disc.name, "Text"} <= set(shadows), shadows
+    assert any("instance" in w and "Make Instances Real" in w for w in report["warnings"])
+    assert any("curve" in w and "Convert > Mesh" in w for w in report["warnings"])
+
+
+def test_surfaces_without_a_lightmap_show_their_own_shader_where_they_share_a_material(zenith, empty_scene,
+                                                                                      tmp_path):
+    """A shadow-only plate and an instanced one share the ground's material; with no lightmap of
+    their own they show that material's own shading, not some texel of the ground's: both face a
+    sun 60 degrees from the zenith (albedo x SUN / pi) while no ground texel exceeds half that."""
+    mat = diffuse_material("Shared")
+    ground = plane("Ground", (16, 16), (0, 0, 0), material=mat)
+    tilt = math.radians(60)
+    normal = np.array([0.0, -math.sin(tilt), math.cos(tilt)])
+    shadow_only = plane("Shadow Only", (1.5, 1.5), (-2, -4, 3), rotation=(tilt, 0, 0), material=mat)
+    shadow_only.zenith.shadows_only = True
+    kit = bpy.data.collections.new("Kit")
+    piece = plane("Piece", (1.5, 1.5), (0, 0, 0), rotation=(tilt, 0, 0), material=mat)
+    bpy.context.scene.collection.objects.unlink(piece)
+    kit.objects.link(piece)
+    empty = bpy.data.objects.new("Kit Instance", None)
+    empty.instance_type, empty.instance_collection, empty.location = "COLLECTION", kit, (2, -4, 3)
+    bpy.context.scene.collection.objects.link(empty)
+    sun_down().rotation_euler = (tilt, 0, 0)
+    job, _ = bake(tmp_path)
+    assert np.allclose(texel_at(job, "Ground", (6, 6, 0)), 0.5 * SUN / math.pi, rtol=0.02)
+    camera = add_cameras([(tuple(np.array([0, -4, 3]) + 9 * normal), (0, -4, 3))], lens=35)[0]
+    show_only([ground])
+    rgba, _ = lightmap_views([camera], str(tmp_path), resolution=(160, 120), normals=False)[0]
+    for centre in ((-2, -4, 3), (2, -4, 3)):
+        assert np.allclose(camera_pixel(rgba, camera, centre), 0.8 * SUN / math.pi, rtol=0.05), centre
+
+
+def test_a_lamp_in_a_collection_instance_lights_the_level(zenith, empty_scene, tmp_path):
+    ground = plane("Ground", (8, 8), (0, 0, 0), material=diffuse_material("Ground"))
+    lamp_kit = bpy.data.collections.new("Lamp")
+    data = bpy.data.lights.new("Bulb", "POINT")
+    data.energy, data.shadow_soft_size = 100.0, 0.0
+    lamp_kit.objects.link(bpy.data.objects.new("Bulb", data))
+    empty = bpy.data.objects.new("Lamp Instance", None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", lamp_kit
+    empty.location = (1, 0, 2)
+    bpy.context.scene.collection.objects.link(empty)
+    job, _ = bake(tmp_path)
+    # A point light of power P at height h: E = P / (4 pi h^2) right below; a texel E / pi.
+    expected = 100.0 / (4 * math.pi * 4) / math.pi
+    assert np.allclose(texel_at(job, "Ground", (1, 0, 0)), expected, rtol=0.03)
+    assert ground.name in job.report()["baked_objects"]
+
+
+def test_a_modifier_that_copies_the_mesh_is_named_where_its_copies_share_texels(zenith, empty_scene, tmp_path):
+    ob = box("Fence", (1, 0.2, 1), (0, 0, 0.5), material=diffuse_material("Fence"))
+    array = ob.modifiers.new("Array", "ARRAY")
+    array.count = 3
+    sun_down()
+    _, report = bake(tmp_path)
+    assert any(w.startswith("Fence:") and "Array" in w and "Ctrl+A" in w for w in report["warnings"]), \
+        report["warnings"]
