@@ -124,6 +124,7 @@ class BakeJob:
         self.started = time.perf_counter()
         self.seconds = {}
         self._saved_uvs = []  # (object, previous UV values or None, previous page)
+        self._saved_instancers = []  # (collection instance, its previous scale and offset)
         self.phase, self.fraction = "starting", 0.0
 
     # stage 1 (main)
@@ -134,26 +135,39 @@ class BakeJob:
         self.view_layer.update()  # transforms a script has just set reach matrix_world
         self.targets, self.casters, self.shadow_only, warnings = snapshot.bake_objects(self.scene, self.view_layer)
         self.warnings += warnings
-        if not self.targets:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        self.pieces, reasons, self.unlit_pieces = snapshot.collection_instances(depsgraph, self.targets, self.uv_name)
+        self.shadow_only.update(reasons)
+        if not self.targets and not self.pieces:
             raise BakeError("nothing to bake: no visible mesh object is included in the bake")
         if self.settings.bounces > 0:
             self._material_warnings()
-        self.originals = []
-        for ob in self.targets:
-            snap, loops = snapshot.original_mesh(ob, self.uv_name, ob.zenith.resolution_scale)
-            snap.shared_layout = snapshot.shared_layout_key(ob)
-            if not np.all(np.isfinite(snap.positions)):
-                raise BakeError(f"{ob.name}: vertex coordinates are NaN or infinite; fix the mesh or its transform")
-            mesh = ob.data
-            if writeback.CREATED_UV_KEY not in mesh and self.uv_name in mesh.uv_layers:
-                if writeback.ORIGINAL_UV_KEY in mesh:
-                    values = np.asarray(mesh[writeback.ORIGINAL_UV_KEY], np.float32).reshape(-1, 2)
-                    snap.lightmap_uv = values[loops]
-                else:
-                    snap.lightmap_uv = snapshot.loop_uv(mesh, self.uv_name, loops)
-            self.originals.append((ob, snap, loops))
+        self.originals = [self._original(ob) for ob in self.targets]
+        self.instancers = [None] * len(self.targets)  # per original: the collection instance it is a piece of
+        for parent, piece, matrix in self.pieces:
+            _, snap, loops = self._original(piece, matrix)
+            snap.name = f"{parent.name}/{piece.name}"
+            snap.shared_layout = (parent.instance_collection.name_full, parent.name_full, piece.name_full)
+            self.originals.append((piece, snap, loops))
+            self.instancers.append(parent)
         self.cache_dir = cache_folder(self.folder)
         self.seconds["snapshot"] = time.perf_counter() - t
+
+    def _original(self, ob, matrix=None):
+        """(ob, snapshot of its own mesh at ``matrix`` or its own place, its loops), with the
+        user's own lightmap UVs where the mesh has them."""
+        snap, loops = snapshot.original_mesh(ob, self.uv_name, ob.zenith.resolution_scale, matrix)
+        snap.shared_layout = snapshot.shared_layout_key(ob)
+        if not np.all(np.isfinite(snap.positions)):
+            raise BakeError(f"{ob.name}: vertex coordinates are NaN or infinite; fix the mesh or its transform")
+        mesh = ob.data
+        if writeback.CREATED_UV_KEY not in mesh and self.uv_name in mesh.uv_layers:
+            if writeback.ORIGINAL_UV_KEY in mesh:
+                values = np.asarray(mesh[writeback.ORIGINAL_UV_KEY], np.float32).reshape(-1, 2)
+                snap.lightmap_uv = values[loops]
+            else:
+                snap.lightmap_uv = snapshot.loop_uv(mesh, self.uv_name, loops)
+        return ob, snap, loops
 
     def _material_warnings(self):
         """Name the materials whose light the bounces do not model: light through transmissive
@@ -183,20 +197,25 @@ class BakeJob:
     # stage 3 (main)
     def apply_uvs_and_snapshot(self):
         t = time.perf_counter()
-        laid = [(ob, snap, loops) for ob, snap, loops in self.originals if len(snap.triangles)]
-        for k, (ob, snap, loops) in enumerate(laid):
-            self._save_uvs(ob)
+        laid = [(entry, parent) for entry, parent in zip(self.originals, self.instancers) if len(entry[1].triangles)]
+        for k, ((ob, snap, loops), parent) in enumerate(laid):
+            self._save_uvs(ob, parent)
             page, shared = self.layout.page[k], self.layout.shared[k]
             if shared is not None:  # the reference writes the mesh's UVs; this object moves them
                 ref, scale, offset = shared
                 offset = offset + np.array([page - scale[0] * self.layout.page[ref], 0.0])
-                writeback.set_uv_transform(ob, scale, offset)
-                ob[writeback.PAGE_KEY] = page
+                if parent is None:
+                    writeback.set_uv_transform(ob, scale, offset)
+                    ob[writeback.PAGE_KEY] = page
+                else:
+                    writeback.set_uv_transform(parent, scale, offset, instance=True)
             elif ob.data.library is not None:
                 self._move_linked_uvs(ob, snap, k)
             else:
                 writeback.write_uvs(ob, self.uv_name, self.layout.uv[k], loops, page)
                 writeback.clear_uv_transform(ob)
+                if parent is not None:
+                    writeback.clear_uv_transform(parent, instance=True)
         if self.sky is not None and self.sky.sun_light:
             sun, created = sky_sun.sun_object(self.scene, create=True)
             self._sun = (sun, sky_sun.sun_state(sun), created)
@@ -206,8 +225,15 @@ class BakeJob:
         self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
         self._shared_texel_warnings(self.meshes)
         self.albedo_pages = self._surface_colors(self.meshes)
+        pieces = [snapshot.instance_mesh(parent, piece, matrix, depsgraph, self.uv_name)
+                  for parent, piece, matrix in self.pieces]
+        for m in pieces:  # no object of their own for Cycles' colour bakes: their socket values
+            if self.albedo_pages is not None and m.page is not None:
+                uv_px = m.lightmap_uv * np.array(self.layout.pages[m.page], np.float32)
+                self.albedo_pages[m.page] = surface.paint_triangles(self.albedo_pages[m.page], uv_px, m.albedo)
+        self.meshes += pieces
         self.meshes += [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, False) for ob in self.casters]
-        instanced, found = snapshot.instanced_surfaces(depsgraph)
+        instanced, found = snapshot.instanced_surfaces(depsgraph, {m.name for m in pieces})
         self.meshes += instanced
         self._instanced_warnings(found)
         self.lights = snapshot.light_snapshots(self.scene, depsgraph, self.view_layer)
@@ -217,7 +243,7 @@ class BakeJob:
         """One line per kind of surface that casts shadows and bounces light but gets no lightmap."""
         for kind, names in found.items():
             for name in names:
-                self.shadow_only[name] = f"a {kind}: no mesh of its own to keep lightmap UVs in"
+                self.shadow_only.setdefault(name, f"a {kind}: no mesh of its own to keep lightmap UVs in")
             listed = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
             fix = ("Object > Apply > Make Instances Real gives them their own" if kind == "instance"
                    else "Object > Convert > Mesh gives them one")
@@ -239,8 +265,12 @@ class BakeJob:
                                      f"{stack} repeat its lightmap UVs; apply the modifiers (Ctrl+A) to give every "
                                      "copy its own light")
 
-    def _save_uvs(self, ob):
-        """Remember what the bake is about to change of ``ob`` and its mesh, for ``rollback``."""
+    def _save_uvs(self, ob, parent=None):
+        """Remember what the bake is about to change of ``ob``, its mesh and the collection instance
+        ``parent`` it is a piece of, for ``rollback``."""
+        if parent is not None:
+            self._saved_instancers.append((parent, snapshot.uv_transform(parent, snapshot.INSTANCE_SCALE_KEY,
+                                                                         snapshot.INSTANCE_OFFSET_KEY)))
         mesh = ob.data
         layer = mesh.uv_layers.get(self.uv_name)
         previous = None
@@ -309,13 +339,9 @@ class BakeJob:
         files = writeback.write_pages(self.folder, self.stem, self.result.pages)
         image = writeback.load_lightmap_image(files[0])
         show = self.scene.zenith.show_baked
-        baked = {ob.name for ob in self.targets}
-        for ob in self.scene.objects:
-            if ob.name in baked:
-                ob[writeback.LIGHTMAPPED_KEY] = 1.0
-            else:
-                ob.pop(writeback.LIGHTMAPPED_KEY, None)
-        for ob in self.targets:
+        pieces = list({piece.name_full: piece for _, piece, _ in self.pieces}.values())
+        writeback.mark_lightmapped(self.targets + [parent for parent, _, _ in self.pieces], self.unlit_pieces)
+        for ob in self.targets + pieces:
             writeback.ensure_material_slot(ob)
             for slot in ob.material_slots:
                 if slot.material is not None:
@@ -330,7 +356,8 @@ class BakeJob:
         sky_settings.spec_to_scene(self.scene, self.sky)  # the panel shows what was baked
         if self._sun is not None:
             self.scene.zenith.sky.sun_object = self._sun[0]
-        materials = {slot.material for ob in self.targets for slot in ob.material_slots if slot.material}
+        materials = {slot.material for ob in self.targets + [p for _, p, _ in self.pieces]
+                     for slot in ob.material_slots if slot.material}
         if self.sky is not None:
             self.sky_stats = {"spec": json.loads(self.sky.to_json())}
         if self.sky is None:
@@ -344,7 +371,7 @@ class BakeJob:
             coloured = next(p for p in pages if p is not None).ndim == 4
             # Only materials of objects the sky reaches get the sky node (and their pages).
             dark = set(self.result.stats.get("sky_unreached_objects", []))
-            lit = {slot.material for ob in self.targets if ob.name not in dark
+            lit = {slot.material for ob in self.targets + [p for _, p, _ in self.pieces] if ob.name not in dark
                    for slot in ob.material_slots if slot.material}
             for mat in materials:
                 if mat in lit:
@@ -377,6 +404,9 @@ class BakeJob:
                 sky_sun.restore_sun(sun, state)
                 self.view_layer.update()  # its matrix_world from the channels put back
             self._sun = None
+        for parent, (scale, offset) in reversed(self._saved_instancers):
+            writeback.set_uv_transform(parent, scale, offset, instance=True)
+        self._saved_instancers = []
         for ob, previous, page, created, original, (scale, offset) in reversed(self._saved_uvs):
             writeback.set_uv_transform(ob, scale, offset)
             mesh = ob.data
@@ -411,7 +441,8 @@ class BakeJob:
             "seconds_total": time.perf_counter() - self.started,
             "phase_seconds": phases,
             "unwrapped_meshes": self.layout.unwrapped if self.layout else 0,
-            "baked_objects": [ob.name for ob in getattr(self, "targets", [])],
+            "baked_objects": [ob.name for ob in getattr(self, "targets", [])]
+                             + [f"{parent.name}/{piece.name}" for parent, piece, _ in getattr(self, "pieces", [])],
             "shadows_only_objects": getattr(self, "shadow_only", {}),  # name: why it gets no lightmap
             "files": getattr(self, "files", []),
             "warnings": self.warnings,

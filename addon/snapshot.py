@@ -17,6 +17,10 @@ SINGULAR_DETERMINANT = 1e-300
 # stored as the scale's difference from 1, an object without them reads its mesh's UVs as they are.
 SCALE_KEY = "zenith_lightmap_scale"
 OFFSET_KEY = "zenith_lightmap_offset"
+# A collection instance's pieces read theirs moved once more by the instancer's (an Attribute node
+# of type Instancer, which falls back to the object itself where it is not an instance).
+INSTANCE_SCALE_KEY = "zenith_instance_scale"
+INSTANCE_OFFSET_KEY = "zenith_instance_offset"
 
 
 def bake_objects(scene, view_layer=None):
@@ -50,10 +54,10 @@ def bake_objects(scene, view_layer=None):
     return targets, casters, reasons, warnings
 
 
-def shared_layout_key(ob) -> str | None:
-    """The key of the lightmap unwrap ``ob`` shares with other objects of its mesh, or None."""
+def shared_layout_key(ob) -> tuple[str, str, str] | None:
+    """The ``shared_layout`` of ``ob`` where it shares its mesh with other objects, or None."""
     mesh = ob.data
-    return mesh.name_full if mesh.users > 1 and mesh.library is None else None
+    return (mesh.name_full, ob.name_full, "") if mesh.users > 1 and mesh.library is None else None
 
 
 def _get(collection, attribute, count, width, dtype):
@@ -148,10 +152,11 @@ def transmissive(objects) -> list[str]:
             if "Transmission Weight" in node.inputs and node.inputs["Transmission Weight"].default_value > 0]
 
 
-def original_mesh(ob, uv_name, scale):
-    """Snapshot of the object's own mesh (no modifiers), for the UV layout."""
+def original_mesh(ob, uv_name, scale, matrix=None):
+    """Snapshot of the object's own mesh (no modifiers), for the UV layout; ``matrix``: where it
+    is (an instance's), else the object's own."""
     mesh = ob.data
-    world, local, verts, loops, material, normals = mesh_arrays(mesh, ob.matrix_world)
+    world, local, verts, loops, material, normals = mesh_arrays(mesh, ob.matrix_world if matrix is None else matrix)
     t = len(verts)
     snap = MeshSnapshot(ob.name, world, verts, normals, np.zeros((t, 3), np.float32),
                         np.zeros((t, 3), np.float32), local_positions=local,
@@ -181,15 +186,16 @@ def evaluated_mesh(ob, depsgraph, uv_name, bake: bool) -> MeshSnapshot:
                         resolution_scale=ob.zenith.resolution_scale)
 
 
-def uv_transform(ob) -> tuple[np.ndarray, np.ndarray]:
-    """(scale (2,), offset (2,)) of the object's lightmap UVs against its mesh's."""
-    delta = np.asarray(ob.get(SCALE_KEY, (0.0, 0.0, 0.0)), np.float64)[:2]
-    return 1.0 + delta, np.asarray(ob.get(OFFSET_KEY, (0.0, 0.0, 0.0)), np.float64)[:2]
+def uv_transform(ob, scale_key=None, offset_key=None) -> tuple[np.ndarray, np.ndarray]:
+    """(scale (2,), offset (2,)) of the object's lightmap UVs against its mesh's (or, with the
+    INSTANCE keys, of its instances' against its collection's pieces')."""
+    delta = np.asarray(ob.get(scale_key or SCALE_KEY, (0.0, 0.0, 0.0)), np.float64)[:2]
+    return 1.0 + delta, np.asarray(ob.get(offset_key or OFFSET_KEY, (0.0, 0.0, 0.0)), np.float64)[:2]
 
 
-def uv_of_object(ob, uv: np.ndarray) -> np.ndarray:
+def uv_of_object(ob, uv: np.ndarray, scale_key=None, offset_key=None) -> np.ndarray:
     """The object's lightmap UVs (T, 3, 2) from its mesh's ``uv``: x scale + offset."""
-    scale, offset = uv_transform(ob)
+    scale, offset = uv_transform(ob, scale_key, offset_key)
     if np.all(scale == 1.0) and not offset.any():
         return uv
     return (uv * scale + offset).astype(np.float32)
@@ -221,16 +227,93 @@ def _placed(name, arrays, matrix) -> MeshSnapshot:
                         albedo, emission, local_positions=local, bake=False, casts_shadows=True)
 
 
-def instanced_surfaces(depsgraph):
-    """Surfaces Blender renders that are not mesh objects of the scene: collection, particle and
-    geometry-nodes instances, curves, text, surfaces and metaballs, as meshes that cast shadows
-    and bounce light (no lightmap: there is no mesh to keep their UVs in).  Returns
+NOT_NESTED = 2 ** 31 - 1  # a DupliObject's unused persistent_id levels
+
+
+def own_surface(inst) -> bool:
+    """True for the instance through which a curve, text, surface or metaball object shows its own
+    evaluated mesh (the object itself, already read as such)."""
+    return inst.is_instance and inst.parent.original == inst.object.original and inst.parent.type in SURFACE_TYPES
+
+
+def _piece_problem(piece, targets: set, uv_name: str) -> str | None:
+    """Why a collection's piece cannot get a lightmap in each of its instances, or None."""
+    if piece.type != "MESH":
+        return None if piece.type not in SURFACE_TYPES else f"a {SURFACE_TYPES[piece.type]}: no mesh to keep UVs in"
+    if piece.name_full in targets:
+        return "also placed in the scene itself, where it has its own lightmap"
+    if not piece.zenith.include or piece.zenith.shadows_only:
+        return "Shadows Only is set" if piece.zenith.include else "left out of the bake"
+    if piece.data.library is not None:
+        return "its mesh is linked from a library"
+    if piece.data.users > 1:
+        return "shares its mesh with another object (make it single user to give its instances lightmaps)"
+    return None
+
+
+def collection_instances(depsgraph, targets, uv_name: str):
+    """(pieces, reasons, unlit): the one-level collection instances whose pieces get lightmaps, as
+    [(instancer, piece, 4x4 world matrix)] of original objects, {instancer/piece: why not} for
+    the other instances, and the instanced objects with a lightmap in none of their instances.
+    A piece gets a lightmap in every instance of its collection or in none."""
+    names = {ob.name_full for ob in targets}
+    pieces, reasons, problems, unlit = [], {}, {}, {}
+    for inst in depsgraph.object_instances:
+        if not inst.is_instance or inst.object.type not in ("MESH", *SURFACE_TYPES) or own_surface(inst):
+            continue
+        parent, piece = inst.parent.original, inst.object.original
+        name = f"{parent.name}/{piece.name}"
+        nested = inst.persistent_id[1] != NOT_NESTED
+        if parent.instance_type != "COLLECTION" or nested:
+            reasons[name] = "an instance inside an instance" if nested else "an instance made by geometry nodes or particles"
+            unlit[piece.name_full] = piece
+            continue
+        if piece.name_full not in problems:
+            problems[piece.name_full] = _piece_problem(piece, names, uv_name)
+        if problems[piece.name_full] is not None:
+            reasons[name] = problems[piece.name_full]
+            unlit[piece.name_full] = piece
+            continue
+        pieces.append((parent, piece, np.array(inst.matrix_world, np.float64)))
+    lit = {piece.name_full for _, piece, _ in pieces}
+    return pieces, reasons, [ob for key, ob in unlit.items() if key not in lit]
+
+
+def instance_mesh(parent, piece, matrix, depsgraph, uv_name) -> MeshSnapshot:
+    """Snapshot of one collection instance's piece (modifiers applied) at ``matrix``, its lightmap
+    UVs moved by the piece's and then the instancer's scale and offset."""
+    ob_eval = piece.evaluated_get(depsgraph)
+    mesh = ob_eval.to_mesh()
+    try:
+        world, local, verts, loops, material, normals = mesh_arrays(mesh, matrix)
+        albedo, emission = material_colors(ob_eval, material)
+        uv = loop_uv(mesh, uv_name, loops)
+    finally:
+        ob_eval.to_mesh_clear()
+    page = None
+    if uv is not None and len(uv) and np.all(np.isfinite(uv)):
+        uv = uv_of_object(parent, uv_of_object(piece, uv), INSTANCE_SCALE_KEY, INSTANCE_OFFSET_KEY)
+        page = int(np.floor(np.median(uv[..., 0])))
+        uv = uv - np.array([page, 0.0], np.float32)
+    return MeshSnapshot(f"{parent.name}/{piece.name}", world, verts, normals, albedo, emission,
+                        local_positions=local, lightmap_uv=uv, page=page, bake=True, casts_shadows=True,
+                        resolution_scale=piece.zenith.resolution_scale)
+
+
+def instanced_surfaces(depsgraph, lightmapped=frozenset()):
+    """Surfaces Blender renders that are not mesh objects of the scene, and not in ``lightmapped``
+    (instancer/piece names): collection, particle and geometry-nodes instances, curves, text,
+    surfaces and metaballs, as meshes that cast shadows and bounce light.  Returns
     (snapshots, {kind: [names]}); an instance is named instancer/object."""
     snaps, found, cache = [], {}, {}
     for inst in depsgraph.object_instances:
         ob = inst.object
+        if own_surface(inst):
+            continue
         if inst.is_instance:
             kind, name = "instance", f"{inst.parent.name}/{ob.name}"
+            if name in lightmapped:
+                continue
         elif ob.type in SURFACE_TYPES:
             kind, name = SURFACE_TYPES[ob.type], ob.name
         else:

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..kernels.scene import BakeError
 from . import exr
-from .snapshot import OFFSET_KEY, SCALE_KEY
+from .snapshot import INSTANCE_OFFSET_KEY, INSTANCE_SCALE_KEY, OFFSET_KEY, SCALE_KEY
 
 NODE_PREFIX = "Zenith "
 IMAGE_NAME = "Zenith Lightmap"
@@ -24,7 +24,11 @@ DEFAULT_MATERIAL = "Zenith Default"
 ORIGINAL_UV_KEY = "zenith_original_uv"
 CREATED_UV_KEY = "zenith_created_uv"
 PAGE_KEY = "zenith_page"
-LIGHTMAPPED_KEY = "zenith_lightmapped"  # 1 on objects with a lightmap; the others show their own shader
+# Which objects show the baked light: those with LIGHTMAPPED_KEY 1 (a baked object, or the
+# instancer of pieces baked in it), except objects with NO_LIGHTMAP_KEY 1 (instanced objects
+# without a lightmap); the others show their own shader.
+LIGHTMAPPED_KEY = "zenith_lightmapped"
+NO_LIGHTMAP_KEY = "zenith_no_lightmap"
 ADDED_SLOT_KEY = "zenith_added_slot"
 
 
@@ -77,19 +81,35 @@ def write_uvs(ob, uv_name: str, uv: np.ndarray, loops: np.ndarray, page: int) ->
     mesh.update()
 
 
-def set_uv_transform(ob, scale, offset) -> None:
-    """The object's lightmap UVs are its mesh's x ``scale`` + ``offset`` (2-vectors, UDIM U);
-    the identity leaves no properties behind."""
+def _transform_keys(instance: bool):
+    return (INSTANCE_SCALE_KEY, INSTANCE_OFFSET_KEY) if instance else (SCALE_KEY, OFFSET_KEY)
+
+
+def set_uv_transform(ob, scale, offset, instance: bool = False) -> None:
+    """The object's lightmap UVs are its mesh's x ``scale`` + ``offset`` (2-vectors, UDIM U), or
+    with ``instance`` its collection instance's pieces' are; the identity leaves no properties."""
     if np.allclose(scale, 1.0, rtol=0, atol=1e-9) and np.allclose(offset, 0.0, rtol=0, atol=1e-9):
-        clear_uv_transform(ob)
+        clear_uv_transform(ob, instance)
         return
-    ob[SCALE_KEY] = [float(scale[0]) - 1.0, float(scale[1]) - 1.0, 0.0]
-    ob[OFFSET_KEY] = [float(offset[0]), float(offset[1]), 0.0]
+    scale_key, offset_key = _transform_keys(instance)
+    ob[scale_key] = [float(scale[0]) - 1.0, float(scale[1]) - 1.0, 0.0]
+    ob[offset_key] = [float(offset[0]), float(offset[1]), 0.0]
 
 
-def clear_uv_transform(ob) -> None:
-    ob.pop(SCALE_KEY, None)
-    ob.pop(OFFSET_KEY, None)
+def clear_uv_transform(ob, instance: bool = False) -> None:
+    for key in _transform_keys(instance):
+        ob.pop(key, None)
+
+
+def mark_lightmapped(lit, unlit) -> None:
+    """Set which objects show the baked light (see LIGHTMAPPED_KEY), and clear every other mark."""
+    lit_names, unlit_names = {ob.name_full for ob in lit}, {ob.name_full for ob in unlit}
+    for ob in bpy.data.objects:
+        for key, names in ((LIGHTMAPPED_KEY, lit_names), (NO_LIGHTMAP_KEY, unlit_names)):
+            if ob.name_full in names:
+                ob[key] = 1.0
+            else:
+                ob.pop(key, None)
 
 
 def restore_uvs(ob) -> None:
@@ -187,7 +207,8 @@ def colour_multiply(nodes, name: str):
 
 def lightmap_uv(tree, uv_name: str):
     """The output socket of the object's lightmap UVs in ``tree``: the UV map ``uv_name`` x
-    (1 + the object's SCALE_KEY) + its OFFSET_KEY; the nodes are made once."""
+    (1 + the object's SCALE_KEY) + its OFFSET_KEY, then likewise by its instancer's INSTANCE
+    keys (which an object that is no instance does not have); the nodes are made once."""
     nodes, links = tree.nodes, tree.links
     uvnode = nodes.get(NODE_PREFIX + "UV")
     if uvnode is None:
@@ -197,28 +218,33 @@ def lightmap_uv(tree, uv_name: str):
     moved = nodes.get(NODE_PREFIX + "Lightmap UV")
     if moved is not None:
         return moved.outputs["Vector"]
-    attributes = []
-    for key in (SCALE_KEY, OFFSET_KEY):
-        node = nodes.new("ShaderNodeAttribute")
-        node.name = node.label = NODE_PREFIX + key
-        node.attribute_type = "OBJECT"
-        node.attribute_name = key
-        attributes.append(node)
-    scaled = nodes.new("ShaderNodeVectorMath")
-    scaled.name = scaled.label = NODE_PREFIX + "Lightmap UV Scale"
-    scaled.operation = "MULTIPLY_ADD"  # uv x delta + uv
-    links.new(uvnode.outputs["UV"], scaled.inputs[0])
-    links.new(attributes[0].outputs["Vector"], scaled.inputs[1])
-    links.new(uvnode.outputs["UV"], scaled.inputs[2])
-    moved = nodes.new("ShaderNodeVectorMath")
+    uv, made = uvnode.outputs["UV"], []
+    for stage, kind, (scale_key, offset_key) in (("Object", "OBJECT", (SCALE_KEY, OFFSET_KEY)),
+                                                 ("Instance", "INSTANCER", (INSTANCE_SCALE_KEY, INSTANCE_OFFSET_KEY))):
+        attributes = []
+        for key in (scale_key, offset_key):
+            node = nodes.new("ShaderNodeAttribute")
+            node.name = node.label = NODE_PREFIX + key
+            node.attribute_type, node.attribute_name = kind, key
+            attributes.append(node)
+        scaled = nodes.new("ShaderNodeVectorMath")
+        scaled.name = scaled.label = NODE_PREFIX + f"Lightmap UV {stage} Scale"
+        scaled.operation = "MULTIPLY_ADD"  # uv x delta + uv
+        links.new(uv, scaled.inputs[0])
+        links.new(attributes[0].outputs["Vector"], scaled.inputs[1])
+        links.new(uv, scaled.inputs[2])
+        moved = nodes.new("ShaderNodeVectorMath")
+        moved.name = moved.label = NODE_PREFIX + f"Lightmap UV {stage}"
+        moved.operation = "ADD"
+        links.new(scaled.outputs["Vector"], moved.inputs[0])
+        links.new(attributes[1].outputs["Vector"], moved.inputs[1])
+        uv = moved.outputs["Vector"]
+        made += [*attributes, scaled, moved]
     moved.name = moved.label = NODE_PREFIX + "Lightmap UV"
-    moved.operation = "ADD"
-    links.new(scaled.outputs["Vector"], moved.inputs[0])
-    links.new(attributes[1].outputs["Vector"], moved.inputs[1])
     x, y = uvnode.location
-    for k, node in enumerate((*attributes, scaled, moved)):
+    for k, node in enumerate(made):
         node.location = (x + 40 * k, y - 160 - 40 * k)
-    return moved.outputs["Vector"]
+    return uv
 
 
 def wire_material(mat, image, uv_name: str, show_baked: bool) -> None:
@@ -249,8 +275,8 @@ def wire_material(mat, image, uv_name: str, show_baked: bool) -> None:
 
 
 def _gate_by_object(tree, mix) -> None:
-    """Between the baked light and the mix: per object, the baked light where the object has a
-    lightmap (LIGHTMAPPED_KEY, read by an Attribute node of type Object), else the user's own
+    """Between the baked light and the mix: per object, the baked light where it has a lightmap
+    (LIGHTMAPPED_KEY on it or its instancer, minus NO_LIGHTMAP_KEY on it), else the user's own
     shader, so an instance, curve or shadow-only object sharing the material shows its own."""
     nodes, links = tree.nodes, tree.links
     if nodes.get(NODE_PREFIX + "Lightmapped") is not None or not mix.inputs[2].links:
@@ -260,8 +286,18 @@ def _gate_by_object(tree, mix) -> None:
     gate.name = gate.label = NODE_PREFIX + "Lightmapped"
     flag = nodes.new("ShaderNodeAttribute")
     flag.name = flag.label = NODE_PREFIX + LIGHTMAPPED_KEY
-    flag.attribute_type, flag.attribute_name = "OBJECT", LIGHTMAPPED_KEY
-    links.new(flag.outputs["Fac"], gate.inputs["Fac"])
+    flag.attribute_type, flag.attribute_name = "INSTANCER", LIGHTMAPPED_KEY
+    unlit = nodes.new("ShaderNodeAttribute")
+    unlit.name = unlit.label = NODE_PREFIX + NO_LIGHTMAP_KEY
+    unlit.attribute_type, unlit.attribute_name = "OBJECT", NO_LIGHTMAP_KEY
+    shown = nodes.new("ShaderNodeMath")
+    shown.name = shown.label = NODE_PREFIX + "Shows Lightmap"
+    shown.operation, shown.use_clamp = "SUBTRACT", True  # lightmapped - no lightmap, in [0, 1]
+    links.new(flag.outputs["Fac"], shown.inputs[0])
+    links.new(unlit.outputs["Fac"], shown.inputs[1])
+    links.new(shown.outputs["Value"], gate.inputs["Fac"])
+    unlit.location, shown.location = (mix.location[0] - 200.0, mix.location[1] - 420.0), \
+        (mix.location[0] - 100.0, mix.location[1] - 300.0)
     if mix.inputs[1].links:
         links.new(mix.inputs[1].links[0].from_socket, gate.inputs[1])
     links.new(baked, gate.inputs[2])
@@ -341,11 +377,27 @@ def _remove_default_material(ob) -> None:
     del ob[ADDED_SLOT_KEY]
 
 
+def scene_objects(scene) -> list:
+    """The scene's objects and those its collection instances place (nested ones too), once."""
+    found, stack = {}, list(scene.objects)
+    while stack:
+        ob = stack.pop()
+        if ob.name_full in found:
+            continue
+        found[ob.name_full] = ob
+        if ob.instance_type == "COLLECTION" and ob.instance_collection is not None:
+            stack += list(ob.instance_collection.all_objects)
+    return list(found.values())
+
+
 def clear_lightmaps(scene) -> int:
     """Put materials, UV maps and the lightmap image back as they were before Zenith.  Returns the
     objects cleared."""
     count = 0
-    for ob in scene.objects:
+    for ob in scene_objects(scene):
+        for key in (LIGHTMAPPED_KEY, NO_LIGHTMAP_KEY):
+            ob.pop(key, None)
+        clear_uv_transform(ob, instance=True)
         if ob.type != "MESH":
             continue
         touched = PAGE_KEY in ob or CREATED_UV_KEY in ob.data or ORIGINAL_UV_KEY in ob.data

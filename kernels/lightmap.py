@@ -779,15 +779,30 @@ class Layout:
     shared: list = field(default_factory=list)
 
 
-def layout_references(meshes: list[MeshSnapshot]) -> list[int]:
-    """Per mesh, the mesh whose unwrap it uses: itself, or the smallest (in texels) of the meshes
-    with its ``shared_layout`` key, so every other one is the same unwrap scaled up."""
-    size = [np.sqrt(m.world_area()) * m.resolution_scale for m in meshes]
-    best: dict = {}
+def layout_units(meshes: list[MeshSnapshot]) -> tuple[list[list[int]], list[int], list[float]]:
+    """(units, reference, size): the meshes grouped into units laid out as one rectangle (a mesh
+    alone, or one instance of a ``shared_layout`` block, its members by name), per unit the
+    unit whose unwrap it uses (itself, or the smallest instance of its block, which the others
+    scale up), and each unit's size in texels at density 1 (sqrt of area x Resolution Scale^2)."""
+    units, blocks, where = [], [], {}
     for i, m in enumerate(meshes):
-        if m.shared_layout is not None and (m.shared_layout not in best or size[i] < size[best[m.shared_layout]]):
-            best[m.shared_layout] = i
-    return [best[m.shared_layout] if m.shared_layout is not None else i for i, m in enumerate(meshes)]
+        key = m.shared_layout[:2] if m.shared_layout is not None else None
+        if key is None or key not in where:
+            if key is not None:
+                where[key] = len(units)
+            units.append([])
+            blocks.append(key[0] if key is not None else None)
+        units[where[key] if key is not None else -1].append(i)
+    for unit in units:
+        unit.sort(key=lambda i: meshes[i].shared_layout[2] if meshes[i].shared_layout else "")
+    size = [float(np.sqrt(sum(meshes[i].world_area() * meshes[i].resolution_scale ** 2 for i in u))) for u in units]
+    members = [tuple(meshes[i].shared_layout[2] for i in u) if blocks[k] else () for k, u in enumerate(units)]
+    best: dict = {}
+    for u, block in enumerate(blocks):
+        if block is not None and (block not in best or size[u] < size[best[block]]):
+            best[block] = u
+    reference = [best[b] if b is not None and members[best[b]] == members[u] else u for u, b in enumerate(blocks)]
+    return units, reference, size
 
 
 def _mesh_chart(m: MeshSnapshot, density: float, settings: BakeSettings, cache_dir, warnings: list):
@@ -805,17 +820,31 @@ def _mesh_chart(m: MeshSnapshot, density: float, settings: BakeSettings, cache_d
     return chart.uv, (chart.width, chart.height), False, chart.density, not chart.from_cache
 
 
-def _scaled_chart(m: MeshSnapshot, ref: MeshSnapshot, made, settings: BakeSettings, warnings: list):
-    """The reference's chart ``made`` scaled to ``m``'s size (its area and Resolution Scale),
-    at most a page: (chart, rect, kept, density, factor)."""
-    chart, (w, h), kept, density, _ = made
-    factor = np.sqrt(m.world_area() / max(ref.world_area(), TINY)) * m.resolution_scale / ref.resolution_scale
+def _unit_chart(meshes, unit: list[int], fitted, settings: BakeSettings, cache_dir, warnings: list):
+    """(charts per member, rect, kept per member, density per member, unwraps made) of a unit laid
+    out on its own: one mesh's chart, or its members' charts packed into one rectangle."""
+    made = [_mesh_chart(meshes[i], fitted[i][0], settings, cache_dir, warnings) for i in unit]
+    charts, rect = [made[0][0]], made[0][1]
+    if len(unit) > 1:
+        placements, pages = atlas.pack_rectangles([m[1] for m in made], settings.page_size)
+        if len(pages) > 1:
+            raise BakeError(f"{meshes[unit[0]].shared_layout[1]}: its pieces need more than one lightmap page; "
+                            "lower the texel density or raise the page size")
+        charts = [m[0] + np.array([p.x, p.y], np.float32) for m, p in zip(made, placements)]
+        rect = pages[0]
+    return charts, rect, [m[2] for m in made], [m[3] for m in made], sum(m[4] for m in made)
+
+
+def _scaled_unit(name: str, factor: float, made, settings: BakeSettings, warnings: list):
+    """The reference unit ``made`` scaled by ``factor`` (at most to a page): (charts, rect, kept,
+    densities, factor)."""
+    charts, (w, h), kept, densities, _ = made
     fits = settings.page_size / max(w, h, 1)
     if factor > fits:
-        warnings.append(f"{m.name}: texel density lowered to {density * fits / factor:.3g}/m to fit one page")
+        warnings.append(f"{name}: texel density lowered to {densities[0] * fits / factor:.3g}/m to fit one page")
         factor = fits
     rect = (min(int(np.ceil(w * factor)), settings.page_size), min(int(np.ceil(h * factor)), settings.page_size))
-    return chart * np.float32(factor), rect, kept, density * factor, factor
+    return [c * np.float32(factor) for c in charts], rect, kept, [d * factor for d in densities], factor
 
 
 def layout(meshes: list[MeshSnapshot], settings: BakeSettings, cache_dir: str | None = None,
@@ -824,7 +853,7 @@ def layout(meshes: list[MeshSnapshot], settings: BakeSettings, cache_dir: str | 
 
     A mesh whose ``lightmap_uv`` is valid (inside [0, 1], no two triangles on
     one texel) keeps its unwrap, scaled to the texel density; the others are
-    unwrapped by xatlas (cached by content).  Meshes with one ``shared_layout`` key share
+    unwrapped by xatlas (cached by content).  The instances of a ``shared_layout`` block share
     one unwrap, each in its own region (Unity's lightmap scale and offset).  Degenerate
     triangles keep whatever UVs xatlas gives them; they get no texels.
     """
@@ -833,34 +862,34 @@ def layout(meshes: list[MeshSnapshot], settings: BakeSettings, cache_dir: str | 
     fitted = [mesh_density(m, settings) for m in meshes]
     warnings += [w for _, w in fitted if w]
     check_texel_budget(meshes, [d for d, _ in fitted])
-    reference = layout_references(meshes)
-    made, factor = {}, [1.0] * len(meshes)
-    for i, m in enumerate(meshes):
-        if reference[i] == i:
-            made[i] = _mesh_chart(m, fitted[i][0], settings, cache_dir, warnings)
+    units, reference, size = layout_units(meshes)
+    made, factor = {}, [1.0] * len(units)
+    for u, unit in enumerate(units):
+        if reference[u] == u:
+            made[u] = _unit_chart(meshes, unit, fitted, settings, cache_dir, warnings)
         if progress:
-            progress("unwrap", (i + 1) / len(meshes))
-    for i, m in enumerate(meshes):
-        if reference[i] != i:
-            chart, rect, kept, density, factor[i] = _scaled_chart(m, meshes[reference[i]], made[reference[i]],
-                                                                  settings, warnings)
-            made[i] = (chart, rect, kept, density, False)
-    charts, rects, kept, densities = ([made[i][k] for i in range(len(meshes))] for k in range(4))
-    placements, pages = atlas.pack_rectangles(rects, settings.page_size)
-    uvs, page_of, shared = [], [], []
-    for i, (chart, place) in enumerate(zip(charts, placements)):
-        size = np.array(pages[place.page], np.float32)
-        uvs.append(((chart + np.array([place.x, place.y], np.float32)) / size).astype(np.float32))
-        page_of.append(place.page)
-        r = reference[i]
-        if r == i:
-            shared.append(None)
-            continue
-        ref_place, ref_size = placements[r], np.array(pages[placements[r].page], np.float64)
-        scale = factor[i] * ref_size / size
-        offset = (np.array([place.x, place.y]) - factor[i] * np.array([ref_place.x, ref_place.y])) / size
-        shared.append((r, scale, offset))
-    unwrapped = sum(made[i][4] for i in range(len(meshes)) if reference[i] == i)
+            progress("unwrap", (u + 1) / len(units))
+    for u, unit in enumerate(units):
+        if reference[u] != u:
+            name = meshes[unit[0]].shared_layout[1]
+            *scaled, factor[u] = _scaled_unit(name, size[u] / max(size[reference[u]], TINY), made[reference[u]],
+                                              settings, warnings)
+            made[u] = (*scaled, 0)
+    placements, pages = atlas.pack_rectangles([made[u][1] for u in range(len(units))], settings.page_size)
+    n = len(meshes)
+    uvs, page_of, kept, densities, shared = [None] * n, [0] * n, [False] * n, [0.0] * n, [None] * n
+    for u, unit in enumerate(units):
+        place, ref = placements[u], placements[reference[u]]
+        size_px = np.array(pages[place.page], np.float64)
+        for k, i in enumerate(unit):
+            chart = made[u][0][k]
+            uvs[i] = ((chart + np.array([place.x, place.y], np.float32)) / size_px.astype(np.float32)).astype(np.float32)
+            page_of[i], kept[i], densities[i] = place.page, made[u][2][k], made[u][3][k]
+            if reference[u] != u:
+                scale = factor[u] * np.array(pages[ref.page], np.float64) / size_px
+                offset = (np.array([place.x, place.y]) - factor[u] * np.array([ref.x, ref.y])) / size_px
+                shared[i] = (units[reference[u]][k], scale, offset)
+    unwrapped = sum(made[u][4] for u in range(len(units)) if reference[u] == u)
     return Layout(pages, page_of, uvs, kept, densities, unwrapped, warnings, shared)
 
 

@@ -91,7 +91,7 @@ def test_objects_that_share_a_mesh_each_show_their_own_light(zenith, empty_scene
     assert "zenith_lightmap_scale" not in shaded and "zenith_lightmap_offset" not in shaded
 
 
-def test_instances_curves_and_text_cast_shadows_and_are_named(zenith, empty_scene, tmp_path):
+def test_curves_and_text_cast_shadows_and_are_named_and_instances_are_baked(zenith, empty_scene, tmp_path):
     mat = diffuse_material("Ground")
     ground = plane("Ground", (12, 12), (0, 0, 0), material=mat)
     kit = bpy.data.collections.new("Kit")  # not in the scene: only its instance is
@@ -112,15 +112,16 @@ def test_instances_curves_and_text_cast_shadows_and_are_named(zenith, empty_scen
     assert np.allclose(texel_at(job, "Ground", (0, -3, 0)), SUN / math.pi, rtol=0.02)
     assert np.all(texel_at(job, "Ground", (-3, 0, 0)) < 0.02 * SUN / math.pi)  # under the instance
     assert np.all(texel_at(job, "Ground", (3, 0, 0)) < 0.02 * SUN / math.pi)  # under the curve
+    assert "Kit Instance/Plate" in report["baked_objects"]
+    assert np.allclose(texel_at(job, "Kit Instance/Plate", (-3, 0, 2)), SUN / math.pi, rtol=0.02)
     shadows = report["shadows_only_objects"]
-    assert {"Kit Instance/Plate", disc.name, "Text"} <= set(shadows), shadows
-    assert any("instance" in w and "Make Instances Real" in w for w in report["warnings"])
+    assert {disc.name, "Text"} <= set(shadows), shadows
     assert any("curve" in w and "Convert > Mesh" in w for w in report["warnings"])
 
 
 def test_surfaces_without_a_lightmap_show_their_own_shader_where_they_share_a_material(zenith, empty_scene,
                                                                                       tmp_path):
-    """A shadow-only plate and an instanced one share the ground's material; with no lightmap of
+    """A shadow-only plate and a nested instance of one share the ground's material; with no lightmap of
     their own they show that material's own shading, not some texel of the ground's: both face a
     sun 60 degrees from the zenith (albedo x SUN / pi) while no ground texel exceeds half that."""
     mat = diffuse_material("Shared")
@@ -133,17 +134,78 @@ def test_surfaces_without_a_lightmap_show_their_own_shader_where_they_share_a_ma
     piece = plane("Piece", (1.5, 1.5), (0, 0, 0), rotation=(tilt, 0, 0), material=mat)
     bpy.context.scene.collection.objects.unlink(piece)
     kit.objects.link(piece)
-    empty = bpy.data.objects.new("Kit Instance", None)
-    empty.instance_type, empty.instance_collection, empty.location = "COLLECTION", kit, (2, -4, 3)
+    outer = bpy.data.collections.new("Outer")  # an instance inside an instance: no lightmap
+    inner = bpy.data.objects.new("Inner", None)
+    inner.instance_type, inner.instance_collection = "COLLECTION", kit
+    outer.objects.link(inner)
+    empty = bpy.data.objects.new("Outer Instance", None)
+    empty.instance_type, empty.instance_collection, empty.location = "COLLECTION", outer, (2, -4, 3)
     bpy.context.scene.collection.objects.link(empty)
     sun_down().rotation_euler = (tilt, 0, 0)
-    job, _ = bake(tmp_path)
+    job, report = bake(tmp_path)
+    assert report["shadows_only_objects"]["Outer Instance/Piece"] == "an instance inside an instance"
     assert np.allclose(texel_at(job, "Ground", (6, 6, 0)), 0.5 * SUN / math.pi, rtol=0.02)
     camera = add_cameras([(tuple(np.array([0, -4, 3]) + 9 * normal), (0, -4, 3))], lens=35)[0]
     show_only([ground])
     rgba, _ = lightmap_views([camera], str(tmp_path), resolution=(160, 120), normals=False)[0]
     for centre in ((-2, -4, 3), (2, -4, 3)):
         assert np.allclose(camera_pixel(rgba, camera, centre), 0.8 * SUN / math.pi, rtol=0.05), centre
+
+
+def kit_collection(mat):
+    """A kit of two pieces, a 2 m floor tile and a 2 m wall at its back, outside the scene."""
+    kit = bpy.data.collections.new("Kit")
+    for piece in (plane("Tile", (2, 2), (0, 0, 0), material=mat),
+                  plane("Wall", (2, 2), (0, 1, 1), rotation=(math.pi / 2, 0, 0), material=mat)):
+        bpy.context.scene.collection.objects.unlink(piece)
+        kit.objects.link(piece)
+    return kit
+
+
+def place(kit, name, location, scale=1.0):
+    empty = bpy.data.objects.new(name, None)
+    empty.instance_type, empty.instance_collection = "COLLECTION", kit
+    empty.location, empty.scale = location, (scale, scale, scale)
+    bpy.context.scene.collection.objects.link(empty)
+    return empty
+
+
+def test_every_collection_instance_gets_its_own_light(zenith, empty_scene, tmp_path):
+    """Three instances of one kit (one larger, one under a roof): each piece of each instance has
+    texels of its own, lit as its own surroundings light it, and shows so through the kit's one
+    material (the instancer's scale and offset, an Attribute node of type Instancer)."""
+    mat = diffuse_material("Kit")
+    kit = kit_collection(mat)
+    place(kit, "Lit", (-5, 0, 0))
+    place(kit, "Big", (0, 0, 0), scale=1.5)
+    place(kit, "Roofed", (5, 0, 0))
+    roof = plane("Roof", (4, 4), (5, 0, 3), material=mat)
+    roof.visible_camera = False
+    sun_down()
+    job, report = bake(tmp_path)
+    pieces = {f"{e}/{p}" for e in ("Lit", "Big", "Roofed") for p in ("Tile", "Wall")}
+    assert pieces <= set(report["baked_objects"]), report["baked_objects"]
+    assert np.allclose(texel_at(job, "Lit/Tile", (-5, 0, 0)), SUN / math.pi, rtol=0.02)
+    assert np.allclose(texel_at(job, "Big/Tile", (0, 0, 0)), SUN / math.pi, rtol=0.02)
+    assert np.all(texel_at(job, "Roofed/Tile", (5, 0, 0)) < 0.02 * SUN / math.pi)
+    # No two pieces' texels overlap: rasterise every baked surface's UVs on its page.
+    from bl_ext.user_default.zenith.kernels.texels import rasterize_centres
+
+    owners = {}
+    for m in (m for m in job.meshes if m.bake):
+        w, h = job.layout.pages[m.page]
+        _, texel = rasterize_centres(m.lightmap_uv * np.array([w, h], np.float32), w, h)
+        for t in np.unique(texel):
+            owners.setdefault((m.page, int(t)), set()).add(m.name)
+    assert max(len(o) for o in owners.values()) == 1
+    camera = add_cameras([((0, -0.01, 12), (0, 0, 0))], lens=24)[0]
+    rgba, _ = lightmap_views([camera], str(tmp_path), resolution=(200, 150), normals=False)[0]
+    assert np.allclose(camera_pixel(rgba, camera, (-5, -0.3, 0)), 0.8 * SUN / math.pi, rtol=0.05)
+    assert np.allclose(camera_pixel(rgba, camera, (0, -0.3, 0)), 0.8 * SUN / math.pi, rtol=0.05)
+    assert np.all(camera_pixel(rgba, camera, (5, -0.3, 0)) < 0.05 * SUN / math.pi)
+    bpy.ops.zenith.clear()
+    assert all("zenith_instance_scale" not in bpy.data.objects[e] for e in ("Lit", "Big", "Roofed"))
+    assert all("Lightmap" not in bpy.data.objects[p].data.uv_layers for p in ("Tile", "Wall"))
 
 
 def test_a_lamp_in_a_collection_instance_lights_the_level(zenith, empty_scene, tmp_path):
