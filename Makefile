@@ -12,6 +12,7 @@ $(VPY): requirements.txt
 
 demo: $(VPY)
 	$(VPY) demo/level.py --out demo/out
+	$(VPY) demo/modular.py --out demo/out
 
 demo-time-of-day: $(VPY)
 	$(VPY) demo/time_of_day.py

@@ -262,8 +262,8 @@ class BakeJob:
             if fraction > SHARED_TEXELS_WARNING:
                 stack = ", ".join(md.name for md in ob.modifiers if md.show_render) or "its geometry"
                 self.warnings.append(f"{ob.name}: {fraction:.0%} of its texels are shared by two surfaces, as "
-                                     f"{stack} repeat its lightmap UVs; apply the modifiers (Ctrl+A) to give every "
-                                     "copy its own light")
+                                     f"{stack} repeat its lightmap UVs; apply them (select it, then Apply Copy "
+                                     "Modifiers in the Zenith panel, or Ctrl+A) to give every copy its own light")
 
     def _save_uvs(self, ob, parent=None):
         """Remember what the bake is about to change of ``ob``, its mesh and the collection instance

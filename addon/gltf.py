@@ -105,6 +105,7 @@ class GltfLightmaps:
         self.BinaryData, self.ImageData = binary_data.BinaryData, image_data.ImageData
         self.encoding = DEFAULT_ENCODING
         self.pages, self.textures, self.materials = {}, {}, {}
+        self.originals = {}  # id of a material with MOZ_lightmap: the material it was made from
 
     def pre_export_hook(self, export_settings):
         scene = bpy.context.scene
@@ -131,6 +132,35 @@ class GltfLightmaps:
         for primitive in node.mesh.primitives:
             if primitive.material is not None:
                 primitive.material = self._material(primitive.material, page, tex_coord, export_settings)
+
+    def gather_scene_hook(self, scene, blender_scene, export_settings):
+        """A collection instance's pieces: each node's lightmap UVs moved by its instancer's scale
+        and offset, and its materials those of the page they land on."""
+        vtree = export_settings.get("vtree")
+        for vnode in vtree.nodes.values() if vtree is not None else ():
+            node, piece = getattr(vnode, "node", None), vnode.blender_object
+            if node is None or node.mesh is None or piece is None or vnode.parent_uuid is None:
+                continue
+            parent = vtree.nodes[vnode.parent_uuid].blender_object
+            if parent is None or parent.instance_type != "COLLECTION" or piece.get(writeback.PAGE_KEY) is None:
+                continue
+            scale, offset = snapshot.uv_transform(parent, snapshot.INSTANCE_SCALE_KEY, snapshot.INSTANCE_OFFSET_KEY)
+            tex_coord = piece.data.uv_layers.find(self.uv_name)
+            if tex_coord < 0 or (np.all(scale == 1.0) and not np.any(offset)):
+                continue
+            node.mesh = self._moved_mesh(node.mesh, f"TEXCOORD_{tex_coord}", scale, offset)
+            page = self._page_of(node.mesh, f"TEXCOORD_{tex_coord}")
+            for primitive in node.mesh.primitives:
+                original = self.originals.get(id(primitive.material), primitive.material)
+                if original is not None and page in self.pages:
+                    primitive.material = self._material(original, page, tex_coord, export_settings)
+
+    @staticmethod
+    def _page_of(mesh, attribute) -> int:
+        """The lightmap page (UDIM tile - 1001) a glTF mesh's ``attribute`` UVs lie on."""
+        u = [np.frombuffer(p.attributes[attribute].buffer_view.data, np.float32)[0::2] for p in mesh.primitives
+             if attribute in p.attributes and p.attributes[attribute].buffer_view is not None]
+        return int(np.floor(np.median(np.concatenate(u)))) if u else 0
 
     def _moved_mesh(self, mesh, attribute, scale, offset):
         """A copy of the glTF ``mesh`` whose ``attribute`` UVs are moved by an object's lightmap
@@ -164,6 +194,7 @@ class GltfLightmaps:
                 extension={"index": texture, "texCoord": tex_coord, "intensity": math.pi * scale,
                            "extras": extras})
             self.materials[key] = clone
+            self.originals[id(clone)] = material
         return self.materials[key]
 
     def _texture(self, page, export_settings):

@@ -279,3 +279,46 @@ def test_objects_that_share_a_mesh_export_each_with_its_own_lightmap_uvs(zenith,
         for j in range(i + 1, 3):
             (lo_i, hi_i), (lo_j, hi_j) = regions[i], regions[j]
             assert np.any(hi_i <= lo_j + 1e-6) or np.any(hi_j <= lo_i + 1e-6), "regions overlap"
+
+
+def test_collection_instances_export_each_with_its_own_lightmap_region(zenith, empty_scene, tmp_path):
+    """Three instances of a two-piece kit: every exported piece node reads its own instance's
+    region (the piece's UVs moved by its instancer's scale and offset) on its own page."""
+    from bl_ext.user_default.zenith.addon import snapshot
+    from test_real_levels import kit_collection, place
+
+    kit = kit_collection(bpy.data.materials.new("Kit"))
+    for k, name in enumerate(("A", "B", "C")):
+        place(kit, name, (4 * k, 0, 0), scale=1 + 0.5 * k)
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    bpy.context.scene.collection.objects.link(sun)
+    bpy.context.scene.zenith.page_size = 64  # instances on several pages
+    assert bpy.ops.zenith.bake(output=str(tmp_path / "lightmaps")) == {"FINISHED"}
+    glb = str(tmp_path / "kit.glb")
+    assert bpy.ops.export_scene.gltf(filepath=glb, export_format="GLB") == {"FINISHED"}
+    data = glb_json(glb)
+    seen, regions = 0, []
+    for parent in data["nodes"]:
+        if parent.get("name") not in ("A", "B", "C"):
+            continue
+        scale, offset = snapshot.uv_transform(bpy.data.objects[parent["name"]], snapshot.INSTANCE_SCALE_KEY,
+                                              snapshot.INSTANCE_OFFSET_KEY)
+        for child in parent["children"]:
+            node = data["nodes"][child]
+            piece = bpy.data.objects[node["name"].split(".")[0]]
+            layer = piece.data.uv_layers.find("Lightmap")
+            shared = np.empty(len(piece.data.loops) * 2, np.float32)
+            piece.data.uv_layers["Lightmap"].uv.foreach_get("vector", shared)
+            own = shared.reshape(-1, 2) * scale + offset
+            (primitive,) = data["meshes"][node["mesh"]]["primitives"]
+            uv = glb_accessor(glb, data, primitive["attributes"][f"TEXCOORD_{layer}"])
+            uv = uv * np.array([1.0, -1.0]) + np.array([0.0, 1.0])
+            assert np.min(np.linalg.norm(uv[:, None] - own[None], axis=2), axis=1).max() < 1e-5
+            page = int(np.floor(np.median(own[:, 0])))
+            texture = data["materials"][primitive["material"]]["extensions"]["MOZ_lightmap"]["index"]
+            assert data["textures"][texture]["name"].endswith(str(1001 + page)) or \
+                data["images"][data["textures"][texture]["source"]]["name"].endswith(str(1001 + page))
+            regions.append((page, uv.min(axis=0), uv.max(axis=0)))
+            seen += 1
+    assert seen == 6
+    assert len({(p, tuple(np.round(lo, 4))) for p, lo, _ in regions}) == 6  # six distinct regions

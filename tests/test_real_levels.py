@@ -2,6 +2,7 @@
 modifiers that copy a mesh."""
 
 import math
+import os
 
 import bpy
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from scenes import box, diffuse_material, plane
 from view import add_cameras, lightmap_views, show_only
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SUN = 3.0  # W/m^2, straight down: an unshadowed up-facing texel holds SUN / pi
 
 
@@ -231,5 +233,66 @@ def test_a_modifier_that_copies_the_mesh_is_named_where_its_copies_share_texels(
     array.count = 3
     sun_down()
     _, report = bake(tmp_path)
-    assert any(w.startswith("Fence:") and "Array" in w and "Ctrl+A" in w for w in report["warnings"]), \
+    assert any(w.startswith("Fence:") and "Array" in w and "Apply Copy Modifiers" in w for w in report["warnings"]), \
         report["warnings"]
+    # The explicit fix: the copies get texels of their own, and one sun lights all three alike.
+    bpy.ops.object.select_all(action="DESELECT")
+    ob.select_set(True)
+    assert bpy.ops.zenith.apply_copy_modifiers() == {"FINISHED"}
+    assert len(ob.modifiers) == 0 and len(ob.data.polygons) == 18
+    job, report = bake(tmp_path)
+    assert not any(w.startswith("Fence:") for w in report["warnings"]), report["warnings"]
+    tops = [texel_at(job, "Fence", (k * 1.0, 0, 1.0)) for k in range(3)]
+    assert np.allclose(tops, SUN / math.pi, rtol=0.02), tops
+
+
+MODULAR_VIEWS = [((9, -10, 7), (0, 0, 0.8)), ((-6.5, -7, 2.2), (-2, 2, 1.2)), ((4, 4.5, 2.5), (-1, -1, 0.5))]
+MODULAR_MEASURED = 0.031  # production, 2 bounces: Zenith's lightmap render vs the path trace
+
+
+@pytest.mark.cycles
+def test_the_modular_level_bakes_every_surface_on_texels_of_its_own_and_matches_the_path_trace(
+        zenith, empty_scene, tmp_path):
+    """demo/modular.py: kit pieces as collection instances, linked-duplicate crates, an Array
+    colonnade and a Mirror gate (after Apply Copy Modifiers), a curve pipe and a text sign.
+    Every baked surface has texels of its own; the pipe and sign cast shadows with their reason;
+    seen from three cameras, the lightmap render is as close to a path trace of the scene as the
+    plain-mesh room's (test_view: 0.025 at 3 bounces)."""
+    import sys
+
+    sys.path.insert(0, os.path.join(ROOT, "demo"))
+    import modular
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels.texels import rasterize_centres
+    import view
+
+    scene, copying = modular.build()
+    modular.give_copies_their_own_texels(copying)
+    job = BakeJob(bpy.context, "production", str(tmp_path), bounces=2)
+    report = job.run_blocking()
+    baked = set(report["baked_objects"])
+    assert len([n for n in baked if "/" in n]) == 12 + 4 + 3 + 3  # tiles, walls, pillars
+    assert {"Colonnade", "Gate", "Crate", "Crate 1", "Crate 2"} <= baked
+    assert {"Pipe", "Sign"} <= set(report["shadows_only_objects"])
+    assert not any("texels are shared" in w for w in report["warnings"]), report["warnings"]
+    owners = {}
+    for m in (m for m in job.meshes if m.bake):
+        w, h = job.layout.pages[m.page]
+        _, texel = rasterize_centres(m.lightmap_uv * np.array([w, h], np.float32), w, h)
+        assert len(np.unique(texel)) == len(texel), m.name
+        for t in np.unique(texel):
+            owners.setdefault((m.page, int(t)), []).append(m.name)
+    assert max(len(o) for o in owners.values()) == 1
+    cameras = view.add_cameras(MODULAR_VIEWS)
+    view.show_only([ob for ob in scene.objects if ob.name not in ("Pipe", "Sign")])
+    ours = view.lightmap_views(cameras, str(tmp_path), "zenith", resolution=(128, 96))
+    truth = view.truth_views(cameras, str(tmp_path), 512, 2, resolution=(128, 96))
+    masks = view.covered([ours, truth])
+    error, per_view = view.relative_rmse(ours, truth, masks)
+    edge, rest = view.edge_and_rest_error(ours, truth, masks)
+    if os.environ.get("ZENITH_DUMP"):
+        np.save(os.environ["ZENITH_DUMP"], np.array([[o[0] for o in ours], [t[0] for t in truth]]))
+    print(f"modular level: Zenith vs truth {error:.4f} (views {', '.join(f'{e:.4f}' for e in per_view)}; "
+          f"near edges {edge:.4f}, elsewhere {rest:.4f}); {report['texels']} texels, "
+          f"{report['seconds_total']:.1f} s")
+    assert error < 1.5 * MODULAR_MEASURED
