@@ -125,6 +125,7 @@ class BakeJob:
         self.seconds = {}
         self._saved_uvs = []  # (object, previous UV values or None, previous page)
         self._saved_instancers = []  # (collection instance, its previous scale and offset)
+        self._saved_evaluated = []  # (object, previous page, what write_evaluated_uvs returned)
         self.phase, self.fraction = "starting", 0.0
 
     # stage 1 (main)
@@ -142,7 +143,7 @@ class BakeJob:
             raise BakeError("nothing to bake: no visible mesh object is included in the bake")
         if self.settings.bounces > 0:
             self._material_warnings()
-        self.originals = [self._original(ob) for ob in self.targets]
+        self.originals = [self._original(ob, depsgraph=depsgraph) for ob in self.targets]
         self.instancers = [None] * len(self.targets)  # per original: the collection instance it is a piece of
         for parent, piece, matrix in self.pieces:
             _, snap, loops = self._original(piece, matrix)
@@ -153,13 +154,19 @@ class BakeJob:
         self.cache_dir = cache_folder(self.folder)
         self.seconds["snapshot"] = time.perf_counter() - t
 
-    def _original(self, ob, matrix=None):
+    def _original(self, ob, matrix=None, depsgraph=None):
         """(ob, snapshot of its own mesh at ``matrix`` or its own place, its loops), with the
-        user's own lightmap UVs where the mesh has them."""
-        snap, loops = snapshot.original_mesh(ob, self.uv_name, ob.zenith.resolution_scale, matrix)
+        user's own lightmap UVs where the mesh has them; of its evaluated surface where that is
+        what gets unwrapped (``snapshot.unwraps_evaluated``)."""
+        if depsgraph is not None and snapshot.unwraps_evaluated(ob):
+            snap, loops = snapshot.evaluated_original(ob, depsgraph, ob.zenith.resolution_scale)
+        else:
+            snap, loops = snapshot.original_mesh(ob, self.uv_name, ob.zenith.resolution_scale, matrix)
         snap.shared_layout = snapshot.shared_layout_key(ob)
         if not np.all(np.isfinite(snap.positions)):
             raise BakeError(f"{ob.name}: vertex coordinates are NaN or infinite; fix the mesh or its transform")
+        if depsgraph is not None and snapshot.unwraps_evaluated(ob):
+            return ob, snap, loops
         mesh = ob.data
         if writeback.CREATED_UV_KEY not in mesh and self.uv_name in mesh.uv_layers:
             if writeback.ORIGINAL_UV_KEY in mesh:
@@ -197,10 +204,15 @@ class BakeJob:
     # stage 3 (main)
     def apply_uvs_and_snapshot(self):
         t = time.perf_counter()
+        depsgraph = bpy.context.evaluated_depsgraph_get()
         laid = [(entry, parent) for entry, parent in zip(self.originals, self.instancers) if len(entry[1].triangles)]
         for k, ((ob, snap, loops), parent) in enumerate(laid):
-            self._save_uvs(ob, parent)
             page, shared = self.layout.page[k], self.layout.shared[k]
+            if parent is None and snapshot.unwraps_evaluated(ob):
+                self._saved_evaluated.append((ob, ob.get(writeback.PAGE_KEY), writeback.write_evaluated_uvs(
+                    ob, depsgraph, self.uv_name, self.layout.uv[k], loops, page)))
+                continue
+            self._save_uvs(ob, parent)
             if shared is not None:  # the reference writes the mesh's UVs; this object moves them
                 ref, scale, offset = shared
                 offset = offset + np.array([page - scale[0] * self.layout.page[ref], 0.0])
@@ -220,7 +232,6 @@ class BakeJob:
             sun, created = sky_sun.sun_object(self.scene, create=True)
             self._sun = (sun, sky_sun.sun_state(sun), created)
             sky_sun.drive_sun(sun, self.sky, cache_dir=self.cache_dir)
-        depsgraph = bpy.context.evaluated_depsgraph_get()
         depsgraph.update()
         self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
         self._shared_texel_warnings(self.meshes)
@@ -233,7 +244,8 @@ class BakeJob:
                 self.albedo_pages[m.page] = surface.paint_triangles(self.albedo_pages[m.page], uv_px, m.albedo)
         self.meshes += pieces
         self.meshes += [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, False) for ob in self.casters]
-        instanced, found = snapshot.instanced_surfaces(depsgraph, {m.name for m in pieces})
+        instanced, found = snapshot.instanced_surfaces(depsgraph, {m.name for m in pieces} |
+                                                       {ob.name for ob in self.targets})
         self.meshes += instanced
         self._instanced_warnings(found)
         self.lights = snapshot.light_snapshots(self.scene, depsgraph, self.view_layer)
@@ -252,7 +264,8 @@ class BakeJob:
 
     def _shared_texel_warnings(self, meshes):
         """One line per baked object whose evaluated surfaces repeat its lightmap UVs (modifiers that
-        copy the mesh, as Array and Mirror do): those surfaces share texels, so they show one light."""
+        copy the mesh, other than the Array and Mirror unwrapped on their result, such as a
+        Geometry Nodes join): those surfaces share texels, so they show one light."""
         for ob, m in zip(self.targets, meshes):
             if m.page is None or m.lightmap_uv is None:
                 continue
@@ -262,8 +275,8 @@ class BakeJob:
             if fraction > SHARED_TEXELS_WARNING:
                 stack = ", ".join(md.name for md in ob.modifiers if md.show_render) or "its geometry"
                 self.warnings.append(f"{ob.name}: {fraction:.0%} of its texels are shared by two surfaces, as "
-                                     f"{stack} repeat its lightmap UVs; apply them (select it, then Apply Copy "
-                                     "Modifiers in the Zenith panel, or Ctrl+A) to give every copy its own light")
+                                     f"{stack} repeat its lightmap UVs; apply them (Ctrl+A) to give every copy "
+                                     "its own light")
 
     def _save_uvs(self, ob, parent=None):
         """Remember what the bake is about to change of ``ob``, its mesh and the collection instance
@@ -301,7 +314,7 @@ class BakeJob:
             return None
         usable = [(ob, m) for ob, m in zip(self.targets, meshes) if m.page is not None and m.lightmap_uv is not None]
         moved = {ob.name for ob, _ in usable if snapshot.SCALE_KEY in ob}
-        own = [(ob, m) for ob, m in usable if ob.name not in moved]  # Cycles bakes these on their own UVs
+        own = [(ob, m) for ob, m in usable if ob.name not in moved and ob.type == "MESH"]  # baked on their own UVs
         colors, baked = surface.surface_colors(self.scene, [ob for ob, _ in own], [m.page for _, m in own],
                                                self.layout.pages, self.uv_name)
         pages = [np.zeros((h, w, 3), np.float32) if c is None else c[0] for c, (w, h) in zip(colors, self.layout.pages)]
@@ -347,6 +360,9 @@ class BakeJob:
                 if slot.material is not None:
                     writeback.wire_material(slot.material, image, self.uv_name, show)
         self._finish_sky(image)
+        for _, _, (_, previous) in self._saved_evaluated:
+            writeback.forget_evaluated_uvs(previous)
+        self._saved_evaluated = []
         self.seconds["write"] = time.perf_counter() - t
         self.files = files
         self.scene.zenith.last_report = self.summary()
@@ -404,6 +420,13 @@ class BakeJob:
                 sky_sun.restore_sun(sun, state)
                 self.view_layer.update()  # its matrix_world from the channels put back
             self._sun = None
+        for ob, page, before in reversed(self._saved_evaluated):
+            writeback.restore_evaluated_uvs(ob, before)
+            if page is None:
+                ob.pop(writeback.PAGE_KEY, None)
+            else:
+                ob[writeback.PAGE_KEY] = page
+        self._saved_evaluated = []
         for parent, (scale, offset) in reversed(self._saved_instancers):
             writeback.set_uv_transform(parent, scale, offset, instance=True)
         self._saved_instancers = []

@@ -35,7 +35,7 @@ def bake_objects(scene, view_layer=None):
     targets, casters, reasons, warnings = [], [], {}, []
     uv_name = scene.zenith.uv_name or "Lightmap"
     for ob in scene.objects:
-        if ob.type != "MESH":
+        if ob.type != "MESH" and ob.type not in EVALUATED_TYPES:
             continue
         if not ob.visible_get(view_layer=view_layer):
             continue
@@ -44,7 +44,7 @@ def bake_objects(scene, view_layer=None):
             reasons[ob.name] = "Shadows Only is set" if settings.include else "left out of the bake"
             casters.append(ob)
             continue
-        if ob.data.library is not None and uv_name not in ob.data.uv_layers:
+        if ob.type == "MESH" and ob.data.library is not None and uv_name not in ob.data.uv_layers:
             reasons[ob.name] = f"its mesh is linked from a library and has no {uv_name!r} UV map"
             warnings.append(f"{ob.name}: its mesh is linked from {ob.data.library.filepath} and has no {uv_name!r} "
                             "UV map, so it only casts shadows (make it local, or give the asset that UV map)")
@@ -54,8 +54,35 @@ def bake_objects(scene, view_layer=None):
     return targets, casters, reasons, warnings
 
 
+COPYING_MODIFIERS = {"ARRAY", "MIRROR"}  # modifiers whose copies repeat the mesh's UVs
+EVALUATED_TYPES = {"CURVE": "curve", "FONT": "text"}  # objects with a surface but no mesh of their own
+
+
+def unwraps_evaluated(ob) -> bool:
+    """True where the object's lightmap is unwrapped on its evaluated surface (a curve or text, or a
+    mesh whose modifiers copy it), not on its own mesh, whose UVs every copy would repeat."""
+    return ob.type in EVALUATED_TYPES or (ob.type == "MESH" and any(
+        md.type in COPYING_MODIFIERS and md.show_viewport for md in ob.modifiers))
+
+
+def evaluated_original(ob, depsgraph, scale):
+    """(snapshot of the object's evaluated surface for the UV layout, its corners per triangle)."""
+    ob_eval = ob.evaluated_get(depsgraph)
+    mesh = ob_eval.to_mesh()
+    try:
+        world, local, verts, loops, material, normals = mesh_arrays(mesh, ob_eval.matrix_world)
+    finally:
+        ob_eval.to_mesh_clear()
+    t = len(verts)
+    snap = MeshSnapshot(ob.name, world, verts, normals, np.zeros((t, 3), np.float32),
+                        np.zeros((t, 3), np.float32), local_positions=local, resolution_scale=scale)
+    return snap, loops
+
+
 def shared_layout_key(ob) -> tuple[str, str, str] | None:
     """The ``shared_layout`` of ``ob`` where it shares its mesh with other objects, or None."""
+    if unwraps_evaluated(ob):
+        return None
     mesh = ob.data
     return (mesh.name_full, ob.name_full, "") if mesh.users > 1 and mesh.library is None else None
 
@@ -246,6 +273,8 @@ def _piece_problem(piece, targets: set, uv_name: str) -> str | None:
         return "Shadows Only is set" if piece.zenith.include else "left out of the bake"
     if piece.data.library is not None:
         return "its mesh is linked from a library"
+    if unwraps_evaluated(piece):
+        return "its modifiers copy its mesh (apply them in the kit to give its instances lightmaps)"
     if piece.data.users > 1:
         return "shares its mesh with another object (make it single user to give its instances lightmaps)"
     return None
@@ -302,7 +331,7 @@ def instance_mesh(parent, piece, matrix, depsgraph, uv_name) -> MeshSnapshot:
 
 def instanced_surfaces(depsgraph, lightmapped=frozenset()):
     """Surfaces Blender renders that are not mesh objects of the scene, and not in ``lightmapped``
-    (instancer/piece names): collection, particle and geometry-nodes instances, curves, text,
+    (the names of baked curves and text, and of baked instances as instancer/piece): collection, particle and geometry-nodes instances, curves, text,
     surfaces and metaballs, as meshes that cast shadows and bounce light.  Returns
     (snapshots, {kind: [names]}); an instance is named instancer/object."""
     snaps, found, cache = [], {}, {}
@@ -314,7 +343,7 @@ def instanced_surfaces(depsgraph, lightmapped=frozenset()):
             kind, name = "instance", f"{inst.parent.name}/{ob.name}"
             if name in lightmapped:
                 continue
-        elif ob.type in SURFACE_TYPES:
+        elif ob.type in SURFACE_TYPES and ob.name not in lightmapped:
             kind, name = SURFACE_TYPES[ob.type], ob.name
         else:
             continue

@@ -112,6 +112,98 @@ def mark_lightmapped(lit, unlit) -> None:
                 ob.pop(key, None)
 
 
+UV_MODIFIER = "Zenith Lightmap UV"  # the Geometry Nodes modifier and its node group
+UV_SOURCE_PREFIX = "Zenith UV "  # the helper meshes (outside every scene) that hold evaluated UVs
+
+
+def _uv_node_group(uv_name: str):
+    """The node group that copies, corner by corner, the UV map ``uv_name`` of its Source object's
+    mesh onto the geometry it is given (Sample Index at each corner's index)."""
+    tree = bpy.data.node_groups.get(UV_MODIFIER)
+    if tree is None:
+        tree = bpy.data.node_groups.new(UV_MODIFIER, "GeometryNodeTree")
+        tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+        tree.interface.new_socket("Source", in_out="INPUT", socket_type="NodeSocketObject")
+        tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+        nodes, links = tree.nodes, tree.links
+        given, out = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
+        source, index = nodes.new("GeometryNodeObjectInfo"), nodes.new("GeometryNodeInputIndex")
+        named = nodes.new("GeometryNodeInputNamedAttribute")
+        named.name, named.data_type = "UV", "FLOAT_VECTOR"
+        sample = nodes.new("GeometryNodeSampleIndex")
+        sample.data_type, sample.domain = "FLOAT_VECTOR", "CORNER"
+        store = nodes.new("GeometryNodeStoreNamedAttribute")
+        store.name, store.data_type, store.domain = "Store", "FLOAT2", "CORNER"
+        links.new(given.outputs[1], source.inputs["Object"])
+        links.new(source.outputs["Geometry"], sample.inputs["Geometry"])
+        links.new(named.outputs["Attribute"], sample.inputs["Value"])
+        links.new(index.outputs["Index"], sample.inputs["Index"])
+        links.new(given.outputs[0], store.inputs["Geometry"])
+        links.new(sample.outputs["Value"], store.inputs["Value"])
+        links.new(store.outputs["Geometry"], out.inputs[0])
+    tree.nodes["UV"].inputs["Name"].default_value = uv_name
+    tree.nodes["Store"].inputs["Name"].default_value = uv_name
+    return tree
+
+
+def uv_source(ob):
+    """The helper object whose mesh holds ``ob``'s evaluated lightmap UVs, or None."""
+    md = ob.modifiers.get(UV_MODIFIER) if hasattr(ob, "modifiers") else None
+    if md is None or md.node_group is None:
+        return None
+    return md[md.node_group.interface.items_tree["Source"].identifier]
+
+
+def write_evaluated_uvs(ob, depsgraph, uv_name: str, uv: np.ndarray, loops: np.ndarray, page: int):
+    """Give ``ob``'s evaluated surface (a curve, text, or a mesh an Array copies) its lightmap UVs
+    without touching its data: a helper mesh outside the scene, of the evaluated topology,
+    holds them, and a Geometry Nodes modifier at the end of the stack copies them on.  Returns
+    (the modifier was there, the helper it replaced), for ``restore_evaluated_uvs``."""
+    mesh = bpy.data.meshes.new_from_object(ob.evaluated_get(depsgraph))
+    values = np.zeros((len(mesh.loops), 2), np.float32)
+    values[loops.ravel()] = (uv + np.array([page, 0.0], np.float32)).reshape(-1, 2)
+    layer = mesh.uv_layers.get(uv_name) or mesh.uv_layers.new(name=uv_name)
+    layer.uv.foreach_set("vector", values.ravel())
+    helper = bpy.data.objects.new(UV_SOURCE_PREFIX + ob.name, mesh)
+    md = ob.modifiers.get(UV_MODIFIER)
+    before = (md is not None, uv_source(ob))
+    if md is None:
+        md = ob.modifiers.new(UV_MODIFIER, "NODES")
+    md.node_group = _uv_node_group(uv_name)
+    md[md.node_group.interface.items_tree["Source"].identifier] = helper
+    ob.modifiers.move(list(ob.modifiers).index(md), len(ob.modifiers) - 1)
+    ob[PAGE_KEY] = page
+    ob.update_tag()
+    return before
+
+
+def restore_evaluated_uvs(ob, before=(False, None)) -> None:
+    """Undo write_evaluated_uvs (``before`` what it returned): the earlier helper back, or no
+    modifier where there was none."""
+    helper = uv_source(ob)
+    md = ob.modifiers.get(UV_MODIFIER)
+    existed, previous = before
+    if not existed and md is not None:
+        ob.modifiers.remove(md)
+    elif md is not None:
+        md[md.node_group.interface.items_tree["Source"].identifier] = previous
+    _remove_helper(helper)
+    ob.update_tag()
+
+
+def forget_evaluated_uvs(previous) -> None:
+    """After a bake has succeeded: the helper it replaced goes."""
+    _remove_helper(previous)
+
+
+def _remove_helper(helper) -> None:
+    if helper is not None and helper.name.startswith(UV_SOURCE_PREFIX):
+        mesh = helper.data
+        bpy.data.objects.remove(helper)
+        if mesh.users == 0:
+            bpy.data.meshes.remove(mesh)
+
+
 def restore_uvs(ob) -> None:
     """Undo write_uvs: remove a map Zenith made, or put the user's values back."""
     mesh = ob.data
@@ -398,7 +490,13 @@ def clear_lightmaps(scene) -> int:
         for key in (LIGHTMAPPED_KEY, NO_LIGHTMAP_KEY):
             ob.pop(key, None)
         clear_uv_transform(ob, instance=True)
+        if uv_source(ob) is not None or (hasattr(ob, "modifiers") and UV_MODIFIER in ob.modifiers):
+            restore_evaluated_uvs(ob)
+            ob.pop(PAGE_KEY, None)
+            count += 1
         if ob.type != "MESH":
+            if ADDED_SLOT_KEY in ob:
+                _remove_default_material(ob)
             continue
         touched = PAGE_KEY in ob or CREATED_UV_KEY in ob.data or ORIGINAL_UV_KEY in ob.data
         if ADDED_SLOT_KEY in ob:
@@ -414,4 +512,7 @@ def clear_lightmaps(scene) -> int:
     image = bpy.data.images.get(IMAGE_NAME)
     if image is not None:
         bpy.data.images.remove(image)
+    group = bpy.data.node_groups.get(UV_MODIFIER)
+    if group is not None and group.users == 0:
+        bpy.data.node_groups.remove(group)
     return count

@@ -3,10 +3,9 @@
     .venv/bin/python demo/modular.py [--out demo/out] [--preset preview] [--bounces 2]
 
 Floor tiles, walls and pillars are kit pieces, each its own collection, placed as collection
-instances; crates are linked duplicates of one mesh; a colonnade is an Array modifier and a gate
-a Mirror modifier (given their own texels with Apply Copy Modifiers, as the bake's warning asks);
-a pipe is a curve and a sign is text (they cast shadows and bounce light). Bakes it headless and
-renders the baked result to demo/out/modular.png with Cycles.
+instances; crates are linked duplicates of one mesh; a colonnade is an Array modifier and a gate a Mirror
+modifier; a pipe is a curve and a sign is text. Bakes it headless and renders the baked result to
+demo/out/modular.png with Cycles.
 """
 
 import argparse
@@ -55,7 +54,7 @@ def _place(bpy, collection, name, location, rotation=0.0):
 
 
 def build():
-    """The modular level in a new scene; returns (scene, objects whose modifiers copy the mesh)."""
+    """The modular level in a new scene; returns it."""
     import bpy
 
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -100,7 +99,7 @@ def build():
     bpy.ops.curve.primitive_bezier_curve_add(location=(-7, 0, 2.4))
     pipe = bpy.context.object
     pipe.name, pipe.scale = "Pipe", (3, 3, 3)
-    pipe.data.bevel_depth = 0.08
+    pipe.data.bevel_depth, pipe.data.use_fill_caps = 0.08, True  # closed ends: no inside on view
     pipe.rotation_euler = (0, 0, math.pi / 2)
     bpy.ops.object.text_add(location=(-2, 5.8, 1.6), rotation=(math.pi / 2, 0, 0))
     sign = bpy.context.object
@@ -114,18 +113,7 @@ def build():
     lamp.data.energy, lamp.data.shadow_soft_size, lamp.data.color = 200.0, 0.1, (1.0, 0.8, 0.6)
     lamp.location = (-4, 3, 2.5)
     bpy.context.scene.collection.objects.link(lamp)
-    return bpy.context.scene, [colonnade, gate]
-
-
-def give_copies_their_own_texels(objects):
-    """What the bake's warning asks for: Apply Copy Modifiers on the Array and Mirror objects."""
-    import bpy
-
-    bpy.ops.object.select_all(action="DESELECT")
-    for ob in objects:
-        ob.select_set(True)
-    bpy.context.view_layer.objects.active = objects[0]
-    assert bpy.ops.zenith.apply_copy_modifiers() == {"FINISHED"}
+    return bpy.context.scene
 
 
 def main():
@@ -140,8 +128,7 @@ def main():
     from zenith.addon import cli
 
     os.makedirs(args.out, exist_ok=True)
-    _, copying = build()
-    give_copies_their_own_texels(copying)
+    build()
     blend = os.path.join(args.out, "modular.blend")
     bpy.ops.wm.save_as_mainfile(filepath=blend)
     code = cli.main(["bake", "--preset", args.preset, "--bounces", str(args.bounces),

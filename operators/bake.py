@@ -160,37 +160,5 @@ class ZENITH_OT_clear(bpy.types.Operator):
         return {"FINISHED"}
 
 
-COPYING_MODIFIERS = {"ARRAY", "MIRROR"}
-
-
-class ZENITH_OT_apply_copy_modifiers(bpy.types.Operator):
-    """Apply the selected objects' modifiers up to their last Array or Mirror, so every copy gets
-    texels of its own (the modifiers are gone: Clear does not bring them back; Undo does)"""
-
-    bl_idname = "zenith.apply_copy_modifiers"
-    bl_label = "Apply Copy Modifiers"
-    bl_options = {"REGISTER", "UNDO"}
-
-    def execute(self, context):
-        applied, shared = [], []
-        for ob in context.selected_objects:
-            stack = [md.name for md in ob.modifiers] if ob.type == "MESH" else []
-            last = max((i for i, md in enumerate(ob.modifiers) if md.type in COPYING_MODIFIERS), default=-1)
-            if last < 0:
-                continue
-            if ob.data.users > 1:
-                shared.append(ob.name)
-                continue
-            with context.temp_override(object=ob, active_object=ob):
-                for name in stack[:last + 1]:
-                    bpy.ops.object.modifier_apply(modifier=name)
-            applied.append(ob.name)
-        if shared:
-            self.report({"WARNING"}, f"{', '.join(shared)}: its mesh has other users; make it single user first")
-        self.report({"INFO"}, f"Zenith: applied the copy modifiers of {len(applied)} object(s)")
-        return {"FINISHED"}
-
-
-classes = (ZENITH_OT_bake, ZENITH_OT_unwrap, ZENITH_OT_shadow_preview, ZENITH_OT_clear,
-           ZENITH_OT_apply_copy_modifiers)
+classes = (ZENITH_OT_bake, ZENITH_OT_unwrap, ZENITH_OT_shadow_preview, ZENITH_OT_clear)
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -32,7 +32,6 @@ class ZENITH_PT_render(_Properties, bpy.types.Panel):
         row.operator("zenith.bake", icon="RENDER_STILL")
         row.operator("zenith.unwrap", icon="UV")
         row.operator("zenith.clear", icon="TRASH")
-        layout.operator("zenith.apply_copy_modifiers", icon="MOD_ARRAY")
         layout.operator("zenith.shadow_preview", icon="LIGHT_SUN")
         if props.last_report:
             layout.label(text=props.last_report, icon="INFO")

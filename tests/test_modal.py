@@ -84,7 +84,7 @@ def test_esc_during_the_trace_cancels_and_leaves_the_scene_as_it_was(zenith, emp
 def test_the_modal_bake_reports_each_of_the_jobs_warnings_as_the_blocking_bake_does(zenith, empty_scene, tmp_path):
     """The UI's bake reports every warning of its job (status bar and Info editor), the same ones
     the blocking bake reports, then its summary: here a glossy object that only casts shadows
-    (with bounces) and an object whose Array modifier repeats its lightmap UVs."""
+    (with bounces) and a metaball, which casts shadows without a lightmap."""
     from bl_ext.user_default.zenith.addon import bake
     from bl_ext.user_default.zenith.operators.bake import ZENITH_OT_bake
 
@@ -95,7 +95,7 @@ def test_the_modal_bake_reports_each_of_the_jobs_warnings_as_the_blocking_bake_d
     shelf = box("Shelf", (1, 0.3, 0.05), (-1, 1.5, 1.5), material=varnish)
     shelf.zenith.shadows_only = True
     crate = box("Crate", (0.3, 0.3, 0.3), (1.5, 1.0, 0.15), material=diffuse_material("Crate"))
-    crate.modifiers.new("Array", "ARRAY")  # two crates on one set of texels
+    bpy.ops.object.metaball_add(location=(1.0, -1.0, 1.0))
     empty_scene.zenith.bounces = 1
 
     blocking = _Recorder()
@@ -109,6 +109,6 @@ def test_the_modal_bake_reports_each_of_the_jobs_warnings_as_the_blocking_bake_d
     warnings = [text for kinds, text in recorder.reports if kinds == {"WARNING"}]
     assert warnings == job.warnings == [text for kinds, text in blocking.reports if kinds == {"WARNING"}]
     assert any("Varnish" in w and "specular layer" in w for w in warnings), warnings
-    assert any(w.startswith("Crate:") and "Array" in w for w in warnings), warnings
+    assert any("metaball" in w and "Mball" in w for w in warnings), warnings
     kinds, text = recorder.reports[-1]
     assert kinds == {"INFO"} and text == "Zenith: " + job.summary()

@@ -93,7 +93,7 @@ def test_objects_that_share_a_mesh_each_show_their_own_light(zenith, empty_scene
     assert "zenith_lightmap_scale" not in shaded and "zenith_lightmap_offset" not in shaded
 
 
-def test_curves_and_text_cast_shadows_and_are_named_and_instances_are_baked(zenith, empty_scene, tmp_path):
+def test_instances_curves_and_text_get_their_own_light_and_metaballs_cast_shadows(zenith, empty_scene, tmp_path):
     mat = diffuse_material("Ground")
     ground = plane("Ground", (12, 12), (0, 0, 0), material=mat)
     kit = bpy.data.collections.new("Kit")  # not in the scene: only its instance is
@@ -107,18 +107,25 @@ def test_curves_and_text_cast_shadows_and_are_named_and_instances_are_baked(zeni
     bpy.ops.curve.primitive_bezier_circle_add(radius=0.6, location=(3, 0, 2))
     disc = bpy.context.object
     disc.data.dimensions, disc.data.fill_mode = "2D", "BOTH"
+    curve_data = disc.data
     bpy.ops.object.text_add(location=(0, 3, 2))
     bpy.context.object.data.body = "ZENITH"
+    bpy.ops.object.metaball_add(location=(0, -3, 2))
     sun_down()
     job, report = bake(tmp_path)
-    assert np.allclose(texel_at(job, "Ground", (0, -3, 0)), SUN / math.pi, rtol=0.02)
-    assert np.all(texel_at(job, "Ground", (-3, 0, 0)) < 0.02 * SUN / math.pi)  # under the instance
-    assert np.all(texel_at(job, "Ground", (3, 0, 0)) < 0.02 * SUN / math.pi)  # under the curve
-    assert "Kit Instance/Plate" in report["baked_objects"]
+    assert np.allclose(texel_at(job, "Ground", (3, -3, 0)), SUN / math.pi, rtol=0.02)
+    for under in ((-3, 0, 0), (3, 0, 0), (0, -3, 0)):  # the instance, the curve, the metaball
+        assert np.all(texel_at(job, "Ground", under) < 0.02 * SUN / math.pi), under
+    assert {"Kit Instance/Plate", disc.name, "Text"} <= set(report["baked_objects"])
     assert np.allclose(texel_at(job, "Kit Instance/Plate", (-3, 0, 2)), SUN / math.pi, rtol=0.02)
-    shadows = report["shadows_only_objects"]
-    assert {disc.name, "Text"} <= set(shadows), shadows
-    assert any("curve" in w and "Convert > Mesh" in w for w in report["warnings"])
+    top = max(float(texel_at(job, disc.name, (3, 0.1, 2)).mean()), float(texel_at(job, disc.name, (3.1, 0, 2)).mean()))
+    assert abs(top - SUN / math.pi) < 0.02 * SUN / math.pi or top < 0.02 * SUN / math.pi  # lit side or underside
+    assert set(report["shadows_only_objects"]) == {"Mball"}, report["shadows_only_objects"]
+    assert any("metaball" in w and "Convert > Mesh" in w for w in report["warnings"])
+    assert disc.data == curve_data and "Lightmap" in disc.evaluated_get(bpy.context.evaluated_depsgraph_get()) \
+        .to_mesh().uv_layers
+    bpy.ops.zenith.clear()
+    assert not disc.modifiers and not [o for o in bpy.data.objects if o.name.startswith("Zenith UV ")]
 
 
 def test_surfaces_without_a_lightmap_show_their_own_shader_where_they_share_a_material(zenith, empty_scene,
@@ -227,35 +234,54 @@ def test_a_lamp_in_a_collection_instance_lights_the_level(zenith, empty_scene, t
     assert ground.name in job.report()["baked_objects"]
 
 
-def test_a_modifier_that_copies_the_mesh_is_named_where_its_copies_share_texels(zenith, empty_scene, tmp_path):
+def test_an_array_s_copies_each_get_their_own_light_and_the_mesh_is_untouched(zenith, empty_scene, tmp_path):
+    """A fence of three posts by an Array modifier, the third under a roof: the Array is unwrapped
+    on its result (the UVs held outside the mesh, copied on by a Geometry Nodes modifier at the
+    end of the stack), so each post has its own light; a re-bake and Clear leave the mesh as it was."""
     ob = box("Fence", (1, 0.2, 1), (0, 0, 0.5), material=diffuse_material("Fence"))
-    array = ob.modifiers.new("Array", "ARRAY")
-    array.count = 3
+    ob.modifiers.new("Array", "ARRAY").count = 3
+    plane("Roof", (1, 1), (2, 0, 2.5), material=diffuse_material("Roof"))
+    uv_maps = list(ob.data.uv_layers.keys())
+    sun_down()
+    for _ in range(2):
+        job, report = bake(tmp_path)
+        assert not any(w.startswith("Fence:") for w in report["warnings"]), report["warnings"]
+        tops = [texel_at(job, "Fence", (k * 1.0, 0, 1.0)) for k in range(3)]
+        assert np.allclose(tops[:2], SUN / math.pi, rtol=0.02) and np.all(tops[2] < 0.02 * SUN / math.pi), tops
+        assert list(ob.data.uv_layers.keys()) == uv_maps and [m.type for m in ob.modifiers] == ["ARRAY", "NODES"]
+    assert len([o for o in bpy.data.objects if o.name.startswith("Zenith UV ")]) == 1
+    bpy.ops.zenith.clear()
+    assert [m.type for m in ob.modifiers] == ["ARRAY"]
+    assert not [o for o in bpy.data.objects if o.name.startswith("Zenith UV ")]
+
+
+def test_geometry_nodes_that_copy_a_mesh_are_named_where_the_copies_share_texels(zenith, empty_scene, tmp_path):
+    ob = box("Twins", (1, 1, 1), (0, 0, 0.5), material=diffuse_material("Twins"))
+    tree = bpy.data.node_groups.new("Twin", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    given, out = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
+    moved, join = tree.nodes.new("GeometryNodeTransform"), tree.nodes.new("GeometryNodeJoinGeometry")
+    moved.inputs["Translation"].default_value = (3, 0, 0)
+    tree.links.new(given.outputs[0], moved.inputs[0])
+    tree.links.new(given.outputs[0], join.inputs[0])
+    tree.links.new(moved.outputs[0], join.inputs[0])
+    tree.links.new(join.outputs[0], out.inputs[0])
+    ob.modifiers.new("Twin", "NODES").node_group = tree
     sun_down()
     _, report = bake(tmp_path)
-    assert any(w.startswith("Fence:") and "Array" in w and "Apply Copy Modifiers" in w for w in report["warnings"]), \
-        report["warnings"]
-    # The explicit fix: the copies get texels of their own, and one sun lights all three alike.
-    bpy.ops.object.select_all(action="DESELECT")
-    ob.select_set(True)
-    assert bpy.ops.zenith.apply_copy_modifiers() == {"FINISHED"}
-    assert len(ob.modifiers) == 0 and len(ob.data.polygons) == 18
-    job, report = bake(tmp_path)
-    assert not any(w.startswith("Fence:") for w in report["warnings"]), report["warnings"]
-    tops = [texel_at(job, "Fence", (k * 1.0, 0, 1.0)) for k in range(3)]
-    assert np.allclose(tops, SUN / math.pi, rtol=0.02), tops
+    assert any(w.startswith("Twins:") and "Twin" in w and "share" in w for w in report["warnings"]), report["warnings"]
 
 
 MODULAR_VIEWS = [((9, -10, 7), (0, 0, 0.8)), ((-6.5, -7, 2.2), (-2, 2, 1.2)), ((4, 4.5, 2.5), (-1, -1, 0.5))]
-MODULAR_MEASURED = 0.031  # production, 2 bounces: Zenith's lightmap render vs the path trace
+MODULAR_MEASURED = 0.034  # production, 2 bounces: Zenith's lightmap render vs the path trace
 
 
 @pytest.mark.cycles
 def test_the_modular_level_bakes_every_surface_on_texels_of_its_own_and_matches_the_path_trace(
         zenith, empty_scene, tmp_path):
     """demo/modular.py: kit pieces as collection instances, linked-duplicate crates, an Array
-    colonnade and a Mirror gate (after Apply Copy Modifiers), a curve pipe and a text sign.
-    Every baked surface has texels of its own; the pipe and sign cast shadows with their reason;
+    colonnade, a Mirror gate, a curve pipe and a text sign: every surface has texels of its own;
     seen from three cameras, the lightmap render is as close to a path trace of the scene as the
     plain-mesh room's (test_view: 0.025 at 3 bounces)."""
     import sys
@@ -266,14 +292,13 @@ def test_the_modular_level_bakes_every_surface_on_texels_of_its_own_and_matches_
     from bl_ext.user_default.zenith.kernels.texels import rasterize_centres
     import view
 
-    scene, copying = modular.build()
-    modular.give_copies_their_own_texels(copying)
+    scene = modular.build()
     job = BakeJob(bpy.context, "production", str(tmp_path), bounces=2)
     report = job.run_blocking()
     baked = set(report["baked_objects"])
     assert len([n for n in baked if "/" in n]) == 12 + 4 + 3 + 3  # tiles, walls, pillars
-    assert {"Colonnade", "Gate", "Crate", "Crate 1", "Crate 2"} <= baked
-    assert {"Pipe", "Sign"} <= set(report["shadows_only_objects"])
+    assert {"Colonnade", "Gate", "Crate", "Crate 1", "Crate 2", "Pipe", "Sign"} <= baked
+    assert not report["shadows_only_objects"], report["shadows_only_objects"]
     assert not any("texels are shared" in w for w in report["warnings"]), report["warnings"]
     owners = {}
     for m in (m for m in job.meshes if m.bake):
@@ -284,7 +309,7 @@ def test_the_modular_level_bakes_every_surface_on_texels_of_its_own_and_matches_
             owners.setdefault((m.page, int(t)), []).append(m.name)
     assert max(len(o) for o in owners.values()) == 1
     cameras = view.add_cameras(MODULAR_VIEWS)
-    view.show_only([ob for ob in scene.objects if ob.name not in ("Pipe", "Sign")])
+    view.show_only(list(scene.objects))
     ours = view.lightmap_views(cameras, str(tmp_path), "zenith", resolution=(128, 96))
     truth = view.truth_views(cameras, str(tmp_path), 512, 2, resolution=(128, 96))
     masks = view.covered([ours, truth])
