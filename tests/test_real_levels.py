@@ -321,3 +321,47 @@ def test_the_modular_level_bakes_every_surface_on_texels_of_its_own_and_matches_
           f"near edges {edge:.4f}, elsewhere {rest:.4f}); {report['texels']} texels, "
           f"{report['seconds_total']:.1f} s")
     assert error < 1.5 * MODULAR_MEASURED
+
+
+def _library(path, with_uvs):
+    """A .blend holding one mesh, a 1 m plane, with or without its own valid Lightmap UV map."""
+    mesh = bpy.data.meshes.new("Asset")
+    mesh.from_pydata([(-0.5, -0.5, 0), (0.5, -0.5, 0), (0.5, 0.5, 0), (-0.5, 0.5, 0)], [], [(0, 1, 2, 3)])
+    if with_uvs:
+        layer = mesh.uv_layers.new(name="Lightmap")
+        layer.uv.foreach_set("vector", [0.05, 0.05, 0.95, 0.05, 0.95, 0.95, 0.05, 0.95])
+    bpy.data.libraries.write(str(path), {mesh}, fake_user=True)
+    bpy.data.meshes.remove(mesh)
+
+
+@pytest.mark.parametrize("with_uvs", [True, False])
+def test_a_mesh_linked_from_a_library_bakes_on_its_own_uvs_or_casts_shadows(zenith, empty_scene, tmp_path, with_uvs):
+    """Zenith cannot write UVs into linked data: an asset with a valid Lightmap UV map is baked on
+    it (the object's scale and offset move it into the atlas); one without casts shadows, named."""
+    _library(tmp_path / "assets.blend", with_uvs)
+    with bpy.data.libraries.load(str(tmp_path / "assets.blend"), link=True) as (source, target):
+        target.meshes = ["Asset"]
+    linked = target.meshes[0]
+    tiles = []
+    for k in range(2):
+        ob = bpy.data.objects.new(f"Asset {k}", linked)
+        ob.location = (3 * k, 0, 1)
+        bpy.context.scene.collection.objects.link(ob)
+        tiles.append(ob)
+    plane("Ground", (8, 8), (1.5, 0, 0), material=diffuse_material("Ground"))
+    sun_down()
+    job, report = bake(tmp_path / "out")
+    if not with_uvs:
+        assert {"Asset 0", "Asset 1"} <= set(report["shadows_only_objects"])
+        assert any("Asset 0" in w and "linked from" in w for w in report["warnings"])
+        assert np.all(texel_at(job, "Ground", (0, 0, 0)) < 0.02 * SUN / math.pi)
+        return
+    assert {"Asset 0", "Asset 1"} <= set(report["baked_objects"])
+    for k in range(2):
+        assert np.allclose(texel_at(job, f"Asset {k}", (3 * k, 0, 1)), SUN / math.pi, rtol=0.02)
+    a, b = (next(m for m in job.meshes if m.name == f"Asset {k}") for k in range(2))
+    if a.page == b.page:
+        assert a.lightmap_uv.max(axis=(0, 1))[0] <= b.lightmap_uv.min(axis=(0, 1))[0] + 1e-6 or \
+            b.lightmap_uv.max(axis=(0, 1))[0] <= a.lightmap_uv.min(axis=(0, 1))[0] + 1e-6 or \
+            a.lightmap_uv.max(axis=(0, 1))[1] <= b.lightmap_uv.min(axis=(0, 1))[1] + 1e-6 or \
+            b.lightmap_uv.max(axis=(0, 1))[1] <= a.lightmap_uv.min(axis=(0, 1))[1] + 1e-6
