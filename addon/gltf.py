@@ -123,7 +123,7 @@ class GltfLightmaps:
         page = blender_object.get(writeback.PAGE_KEY) if blender_object is not None else None
         if page is None or page not in self.pages or node.mesh is None:
             return
-        tex_coord = blender_object.data.uv_layers.find(self.uv_name)
+        tex_coord = self._tex_coord(blender_object, export_settings)
         if tex_coord < 0:
             return
         scale, offset = snapshot.uv_transform(blender_object)
@@ -132,6 +132,22 @@ class GltfLightmaps:
         for primitive in node.mesh.primitives:
             if primitive.material is not None:
                 primitive.material = self._material(primitive.material, page, tex_coord, export_settings)
+
+    def _tex_coord(self, ob, export_settings) -> int:
+        """The TEXCOORD index of the lightmap UVs of ``ob`` as exported, or -1.  Those of a
+        surface unwrapped evaluated (a curve, text, an Array) exist only with Apply Modifiers on."""
+        if not snapshot.unwraps_evaluated(ob):
+            return ob.data.uv_layers.find(self.uv_name)
+        if not export_settings.get("gltf_apply"):
+            export_settings["log"].warning(f"Zenith: {ob.name}: its lightmap UVs are on its evaluated surface; "
+                                           "export with Apply Modifiers on to take its lightmap along")
+            return -1
+        evaluated = ob.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        mesh = evaluated.to_mesh()
+        try:
+            return mesh.uv_layers.find(self.uv_name)
+        finally:
+            evaluated.to_mesh_clear()
 
     def gather_scene_hook(self, scene, blender_scene, export_settings):
         """A collection instance's pieces: each node's lightmap UVs moved by its instancer's scale
@@ -262,6 +278,7 @@ def export_gltf(filepath: str, encoding: str | None = None) -> list[str]:
     try:
         with _seen_by_the_exporter():
             result = bpy.ops.export_scene.gltf(filepath=filepath, export_cameras=True, export_lights=False,
+                                               export_apply=True,  # an Array's copies, curves: as baked
                                                export_format="GLB" if filepath.lower().endswith(".glb")
                                                else "GLTF_SEPARATE")
     finally:

@@ -322,3 +322,40 @@ def test_collection_instances_export_each_with_its_own_lightmap_region(zenith, e
             seen += 1
     assert seen == 6
     assert len({(p, tuple(np.round(lo, 4))) for p, lo, _ in regions}) == 6  # six distinct regions
+
+
+def test_an_array_and_a_curve_export_the_lightmap_uvs_of_their_evaluated_surface(zenith, empty_scene, tmp_path):
+    """Surfaces unwrapped evaluated (an Array's copies, a filled curve) carry their lightmap UVs
+    only on the evaluated surface: exported with Apply Modifiers (the command line's export does),
+    each node's MOZ_lightmap names the TEXCOORD that holds exactly those UVs; without it, one
+    warning line per object and no MOZ_lightmap pointing at UVs that are not there."""
+    from bl_ext.user_default.zenith.addon import gltf
+    from scenes import box, diffuse_material
+
+    fence = box("Fence", (1, 0.2, 1), (0, 0, 0.5), material=diffuse_material("Fence"))
+    fence.modifiers.new("Array", "ARRAY").count = 3
+    bpy.ops.curve.primitive_bezier_circle_add(radius=0.6, location=(3, 0, 2))
+    disc = bpy.context.object
+    disc.data.dimensions, disc.data.fill_mode = "2D", "BOTH"
+    disc.data.materials.append(diffuse_material("Disc"))
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    bpy.context.scene.collection.objects.link(sun)
+    assert bpy.ops.zenith.bake(output=str(tmp_path / "lightmaps")) == {"FINISHED"}
+    glb = str(tmp_path / "evaluated.glb")
+    assert gltf.export_gltf(glb) == []
+    data = glb_json(glb)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    for node in (n for n in data["nodes"] if "mesh" in n):
+        ob = bpy.data.objects[node["name"]]
+        mesh = ob.evaluated_get(depsgraph).to_mesh()
+        own = np.empty(len(mesh.loops) * 2, np.float32)
+        mesh.uv_layers["Lightmap"].uv.foreach_get("vector", own)
+        ob.evaluated_get(depsgraph).to_mesh_clear()
+        for primitive in data["meshes"][node["mesh"]]["primitives"]:
+            lightmap = data["materials"][primitive["material"]]["extensions"]["MOZ_lightmap"]
+            uv = glb_accessor(glb, data, primitive["attributes"][f"TEXCOORD_{lightmap['texCoord']}"])
+            uv = uv * np.array([1.0, -1.0]) + np.array([0.0, 1.0])
+            assert np.min(np.linalg.norm(uv[:, None] - own.reshape(-1, 2)[None], axis=2), axis=1).max() < 1e-5
+    plain = str(tmp_path / "plain.glb")
+    assert bpy.ops.export_scene.gltf(filepath=plain, export_format="GLB") == {"FINISHED"}
+    assert not any("MOZ_lightmap" in m.get("extensions", {}) for m in glb_json(plain)["materials"])
