@@ -359,3 +359,28 @@ def test_an_array_and_a_curve_export_the_lightmap_uvs_of_their_evaluated_surface
     plain = str(tmp_path / "plain.glb")
     assert bpy.ops.export_scene.gltf(filepath=plain, export_format="GLB") == {"FINISHED"}
     assert not any("MOZ_lightmap" in m.get("extensions", {}) for m in glb_json(plain)["materials"])
+
+
+@pytest.mark.cycles
+def test_the_baked_modular_level_exports_and_validates(zenith, empty_scene, tmp_path):
+    """demo/modular.py (kit instances, linked crates, an Array, a Mirror, a curve, text), baked and
+    exported from the command line's path: every material carries MOZ_lightmap, every node with
+    a mesh names a TEXCOORD it has, and the Khronos glTF-Validator reports no errors."""
+    from bl_ext.user_default.zenith.addon import gltf
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    sys.path.insert(0, os.path.join(ROOT, "demo"))
+    import modular
+
+    modular.build()
+    BakeJob(bpy.context, "draft", str(tmp_path / "lightmaps"), bounces=1).run_blocking()
+    glb = str(tmp_path / "modular.glb")
+    assert gltf.export_gltf(glb) == []
+    data = glb_json(glb)
+    meshes = [data["meshes"][n["mesh"]] for n in data["nodes"] if "mesh" in n]
+    assert len(meshes) >= 22 + 7  # instanced pieces, crates, colonnade, gate, pipe, sign
+    for mesh in meshes:
+        for primitive in mesh["primitives"]:
+            lightmap = data["materials"][primitive["material"]]["extensions"]["MOZ_lightmap"]
+            assert f"TEXCOORD_{lightmap['texCoord']}" in primitive["attributes"], mesh["name"]
+    assert _validate(glb)["numErrors"] == 0

@@ -315,8 +315,6 @@ def test_the_modular_level_bakes_every_surface_on_texels_of_its_own_and_matches_
     masks = view.covered([ours, truth])
     error, per_view = view.relative_rmse(ours, truth, masks)
     edge, rest = view.edge_and_rest_error(ours, truth, masks)
-    if os.environ.get("ZENITH_DUMP"):
-        np.save(os.environ["ZENITH_DUMP"], np.array([[o[0] for o in ours], [t[0] for t in truth]]))
     print(f"modular level: Zenith vs truth {error:.4f} (views {', '.join(f'{e:.4f}' for e in per_view)}; "
           f"near edges {edge:.4f}, elsewhere {rest:.4f}); {report['texels']} texels, "
           f"{report['seconds_total']:.1f} s")
