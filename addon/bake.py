@@ -148,7 +148,8 @@ class BakeJob:
         for parent, piece, matrix in self.pieces:
             _, snap, loops = self._original(piece, matrix)
             snap.name = f"{parent.name}/{piece.name}"
-            snap.shared_layout = (parent.instance_collection.name_full, parent.name_full, piece.name_full)
+            snap.shared_layout = (parent.instance_collection.name_full, parent.name_full, piece.name_full,
+                                  piece.data.name_full)
             self.originals.append((piece, snap, loops))
             self.instancers.append(parent)
         self.cache_dir = cache_folder(self.folder)
@@ -213,7 +214,12 @@ class BakeJob:
                     ob, depsgraph, self.uv_name, self.layout.uv[k], loops, page)))
                 continue
             self._save_uvs(ob, parent)
-            if shared is not None:  # the reference writes the mesh's UVs; this object moves them
+            member = self.layout.member_shared[k]
+            if shared is None and member is not None:  # a piece of the same mesh as another piece
+                ref, scale, offset = member
+                writeback.set_uv_transform(ob, scale, offset + np.array([page - scale[0] * self.layout.page[ref], 0.0]))
+                ob[writeback.PAGE_KEY] = page
+            elif shared is not None:  # the reference writes the mesh's UVs; this object moves them
                 ref, scale, offset = shared
                 offset = offset + np.array([page - scale[0] * self.layout.page[ref], 0.0])
                 if parent is None:

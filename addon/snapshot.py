@@ -263,7 +263,17 @@ def own_surface(inst) -> bool:
     return inst.is_instance and inst.parent.original == inst.object.original and inst.parent.type in SURFACE_TYPES
 
 
-def _piece_problem(piece, targets: set, uv_name: str) -> str | None:
+def _mesh_kept_in(piece, collection) -> bool:
+    """True where every object that uses the piece's mesh is a piece of ``collection`` itself."""
+    mesh = piece.data
+    if mesh.users - int(mesh.use_fake_user) <= 1:
+        return True
+    inside = {ob.name_full for ob in collection.objects}
+    users = [ob for ob in bpy.data.objects if ob.data == mesh]
+    return len(users) == mesh.users - int(mesh.use_fake_user) and all(ob.name_full in inside for ob in users)
+
+
+def _piece_problem(piece, collection, targets: set, uv_name: str) -> str | None:
     """Why a collection's piece cannot get a lightmap in each of its instances, or None."""
     if piece.type != "MESH":
         return None if piece.type not in SURFACE_TYPES else f"a {SURFACE_TYPES[piece.type]}: no mesh to keep UVs in"
@@ -275,8 +285,9 @@ def _piece_problem(piece, targets: set, uv_name: str) -> str | None:
         return "its mesh is linked from a library"
     if unwraps_evaluated(piece):
         return "its modifiers copy its mesh (apply them in the kit to give its instances lightmaps)"
-    if piece.data.users > 1:
-        return "shares its mesh with another object (make it single user to give its instances lightmaps)"
+    if not _mesh_kept_in(piece, collection):
+        return "shares its mesh with an object outside its collection (make it single user to give its " \
+               "instances lightmaps)"
     return None
 
 
@@ -298,7 +309,7 @@ def collection_instances(depsgraph, targets, uv_name: str):
             unlit[piece.name_full] = piece
             continue
         if piece.name_full not in problems:
-            problems[piece.name_full] = _piece_problem(piece, names, uv_name)
+            problems[piece.name_full] = _piece_problem(piece, parent.instance_collection, names, uv_name)
         if problems[piece.name_full] is not None:
             reasons[name] = problems[piece.name_full]
             unlit[piece.name_full] = piece

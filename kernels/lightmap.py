@@ -765,8 +765,8 @@ class Layout:
 
     pages: (width, height) per page.  uv: per object (T, 3, 2) float32 in [0, 1]
     of its page, or None for an object that could not be laid out.  shared: per object None,
-    or (reference, scale (2,), offset (2,)) where it shares the reference's unwrap: its page UVs
-    are the reference's page UVs x scale + offset.
+    or (reference, scale (2,), offset (2,)) where its unit (its instance) scales the reference
+    unit's unwrap: its page UVs are the matching reference member's page UVs x scale + offset.
     """
 
     pages: list
@@ -777,6 +777,9 @@ class Layout:
     unwrapped: int
     warnings: list
     shared: list = field(default_factory=list)
+    # per object None, or (member, scale, offset) where it shares the mesh of another member of its
+    # unit (two pieces of one collection): its page UVs are that member's x scale + offset
+    member_shared: list = field(default_factory=list)
 
 
 def layout_units(meshes: list[MeshSnapshot]) -> tuple[list[list[int]], list[int], list[float]]:
@@ -820,25 +823,52 @@ def _mesh_chart(m: MeshSnapshot, density: float, settings: BakeSettings, cache_d
     return chart.uv, (chart.width, chart.height), False, chart.density, not chart.from_cache
 
 
+def _member_charts(meshes, unit: list[int], fitted, settings: BakeSettings, cache_dir, warnings: list):
+    """Per member of a unit, (chart, rect, kept, density, unwrapped now, its mesh's reference
+    member, factor): members that share a mesh (``shared_layout``'s fourth entry) use the
+    smallest one's unwrap, scaled to their size."""
+    key = [meshes[i].shared_layout[3] if meshes[i].shared_layout and len(meshes[i].shared_layout) > 3 else None
+           for i in unit]
+    size = [np.sqrt(meshes[i].world_area()) * meshes[i].resolution_scale for i in unit]
+    first: dict = {}
+    for k, name in enumerate(key):
+        if name is not None and (name not in first or size[k] < size[first[name]]):
+            first[name] = k
+    ref = [first[name] if name is not None else k for k, name in enumerate(key)]
+    made = {k: (*_mesh_chart(meshes[unit[k]], fitted[unit[k]][0], settings, cache_dir, warnings), k, 1.0)
+            for k in range(len(unit)) if ref[k] == k}
+    for k in range(len(unit)):
+        if ref[k] != k:
+            *scaled, factor = _scaled_unit(meshes[unit[k]].name, size[k] / max(size[ref[k]], TINY),
+                                           ([made[ref[k]][0]], made[ref[k]][1], [made[ref[k]][2]],
+                                            [made[ref[k]][3]], 0), settings, warnings)
+            made[k] = (scaled[0][0], scaled[1], scaled[2][0], scaled[3][0], False, ref[k], factor)
+    return [made[k] for k in range(len(unit))]
+
+
 def _unit_chart(meshes, unit: list[int], fitted, settings: BakeSettings, cache_dir, warnings: list):
-    """(charts per member, rect, kept per member, density per member, unwraps made) of a unit laid
-    out on its own: one mesh's chart, or its members' charts packed into one rectangle."""
-    made = [_mesh_chart(meshes[i], fitted[i][0], settings, cache_dir, warnings) for i in unit]
-    charts, rect = [made[0][0]], made[0][1]
+    """(charts per member, rect, kept per member, density per member, unwraps made, per member
+    (its mesh's reference member, factor, offset in the rectangle)) of a unit laid out on its
+    own: one mesh's chart, or its members' charts packed into one rectangle."""
+    made = _member_charts(meshes, unit, fitted, settings, cache_dir, warnings)
+    offsets = [np.zeros(2, np.float32)]
+    rect = made[0][1]
     if len(unit) > 1:
         placements, pages = atlas.pack_rectangles([m[1] for m in made], settings.page_size)
         if len(pages) > 1:
             raise BakeError(f"{meshes[unit[0]].shared_layout[1]}: its pieces need more than one lightmap page; "
                             "lower the texel density or raise the page size")
-        charts = [m[0] + np.array([p.x, p.y], np.float32) for m, p in zip(made, placements)]
+        offsets = [np.array([p.x, p.y], np.float32) for p in placements]
         rect = pages[0]
-    return charts, rect, [m[2] for m in made], [m[3] for m in made], sum(m[4] for m in made)
+    charts = [m[0] + b for m, b in zip(made, offsets)]
+    members = [(m[5], m[6], b) for m, b in zip(made, offsets)]
+    return charts, rect, [m[2] for m in made], [m[3] for m in made], sum(m[4] for m in made), members
 
 
 def _scaled_unit(name: str, factor: float, made, settings: BakeSettings, warnings: list):
     """The reference unit ``made`` scaled by ``factor`` (at most to a page): (charts, rect, kept,
     densities, factor)."""
-    charts, (w, h), kept, densities, _ = made
+    charts, (w, h), kept, densities = made[:4]
     fits = settings.page_size / max(w, h, 1)
     if factor > fits:
         warnings.append(f"{name}: texel density lowered to {densities[0] * fits / factor:.3g}/m to fit one page")
@@ -874,13 +904,19 @@ def layout(meshes: list[MeshSnapshot], settings: BakeSettings, cache_dir: str | 
             name = meshes[unit[0]].shared_layout[1]
             *scaled, factor[u] = _scaled_unit(name, size[u] / max(size[reference[u]], TINY), made[reference[u]],
                                               settings, warnings)
-            made[u] = (*scaled, 0)
+            made[u] = (*scaled, 0, None)
     placements, pages = atlas.pack_rectangles([made[u][1] for u in range(len(units))], settings.page_size)
     n = len(meshes)
     uvs, page_of, kept, densities, shared = [None] * n, [0] * n, [False] * n, [0.0] * n, [None] * n
+    member_shared = [None] * n
     for u, unit in enumerate(units):
         place, ref = placements[u], placements[reference[u]]
         size_px = np.array(pages[place.page], np.float64)
+        corner = np.array([place.x, place.y], np.float64)
+        for k, (r, f, b) in enumerate(made[u][5] or ()):
+            if r != k:  # the same mesh as member r: its UVs x f + offset, in this unit
+                offset = ((b + corner) - f * (made[u][5][r][2] + corner)) / size_px
+                member_shared[unit[k]] = (unit[r], np.array([f, f]), offset)
         for k, i in enumerate(unit):
             chart = made[u][0][k]
             uvs[i] = ((chart + np.array([place.x, place.y], np.float32)) / size_px.astype(np.float32)).astype(np.float32)
@@ -890,7 +926,7 @@ def layout(meshes: list[MeshSnapshot], settings: BakeSettings, cache_dir: str | 
                 offset = (np.array([place.x, place.y]) - factor[u] * np.array([ref.x, ref.y])) / size_px
                 shared[i] = (units[reference[u]][k], scale, offset)
     unwrapped = sum(made[u][4] for u in range(len(units)) if reference[u] == u)
-    return Layout(pages, page_of, uvs, kept, densities, unwrapped, warnings, shared)
+    return Layout(pages, page_of, uvs, kept, densities, unwrapped, warnings, shared, member_shared)
 
 
 def _own_page_size(mesh: MeshSnapshot, ok: np.ndarray, settings: BakeSettings) -> int:

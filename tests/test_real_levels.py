@@ -217,6 +217,44 @@ def test_every_collection_instance_gets_its_own_light(zenith, empty_scene, tmp_p
     assert all("Lightmap" not in bpy.data.objects[p].data.uv_layers for p in ("Tile", "Wall"))
 
 
+def test_pieces_of_one_collection_that_share_a_mesh_each_get_their_own_light(zenith, empty_scene, tmp_path):
+    """A kit of a tile and two posts of one mesh (the second larger), instanced twice, the second
+    under a roof: six pieces on texels of their own, each lit as it stands."""
+    mat = diffuse_material("Kit")
+    kit = bpy.data.collections.new("Posts")
+    tile = plane("Tile", (2, 2), (0, 0, 0), material=mat)
+    post = box("Post", (0.3, 0.3, 1), (0, 0, 0), material=mat)
+    twin = bpy.data.objects.new("Post Twin", post.data)
+    bpy.context.scene.collection.objects.link(twin)
+    post.location, twin.location, twin.scale = (-0.6, 0, 0.5), (0.6, 0, 0.75), (1.5, 1.5, 1.5)
+    for ob in (tile, post, twin):
+        bpy.context.scene.collection.objects.unlink(ob)
+        kit.objects.link(ob)
+    place(kit, "Open", (-3, 0, 0))
+    place(kit, "Covered", (3, 0, 0))
+    plane("Roof", (3, 3), (3, 0, 3), material=mat).visible_camera = False
+    sun_down()
+    job, report = bake(tmp_path)
+    pieces = {f"{e}/{p}" for e in ("Open", "Covered") for p in ("Tile", "Post", "Post Twin")}
+    assert pieces <= set(report["baked_objects"]), report["shadows_only_objects"]
+    for name, top in (("Post", (-0.6, 0, 1.0)), ("Post Twin", (0.6, 0, 1.5))):
+        assert np.allclose(texel_at(job, f"Open/{name}", (top[0] - 3, 0, top[2])), SUN / math.pi, rtol=0.02)
+        assert np.all(texel_at(job, f"Covered/{name}", (top[0] + 3, 0, top[2])) < 0.02 * SUN / math.pi)
+    from bl_ext.user_default.zenith.kernels.texels import rasterize_centres
+
+    owners = {}
+    for m in (m for m in job.meshes if m.bake):
+        w, h = job.layout.pages[m.page]
+        _, texel = rasterize_centres(m.lightmap_uv * np.array([w, h], np.float32), w, h)
+        for t in np.unique(texel):
+            owners.setdefault((m.page, int(t)), set()).add(m.name)
+    assert max(len(o) for o in owners.values()) == 1
+    camera = add_cameras([((0, -0.01, 10), (0, 0, 0))], lens=30)[0]
+    rgba, _ = lightmap_views([camera], str(tmp_path), resolution=(200, 150), normals=False)[0]
+    assert np.allclose(camera_pixel(rgba, camera, (-2.4, 0, 1.5)), 0.8 * SUN / math.pi, rtol=0.05)
+    assert np.all(camera_pixel(rgba, camera, (3.6, 0, 1.5)) < 0.05 * SUN / math.pi)
+
+
 def test_a_lamp_in_a_collection_instance_lights_the_level(zenith, empty_scene, tmp_path):
     ground = plane("Ground", (8, 8), (0, 0, 0), material=diffuse_material("Ground"))
     lamp_kit = bpy.data.collections.new("Lamp")
