@@ -52,6 +52,19 @@ def texel_at(job, name, point):
     raise AssertionError(f"{point} is on no triangle of {name}")
 
 
+def most_surfaces_on_a_texel(job) -> int:
+    """The most baked surfaces whose triangles hold one texel centre (rasterised lightmap UVs)."""
+    from bl_ext.user_default.zenith.kernels.texels import rasterize_centres
+
+    owners = {}
+    for m in (m for m in job.meshes if m.bake):
+        w, h = job.layout.pages[m.page]
+        _, texel = rasterize_centres(m.lightmap_uv * np.array([w, h], np.float32), w, h)
+        for t, count in zip(*np.unique(texel, return_counts=True)):
+            owners[(m.page, int(t))] = owners.get((m.page, int(t)), 0) + int(count)
+    return max(owners.values())
+
+
 def camera_pixel(rgba, camera, point):
     """The mean colour (3,) of the 3 x 3 pixels of ``rgba`` (rows from the top) around ``point``."""
     from bpy_extras.object_utils import world_to_camera_view
@@ -198,15 +211,7 @@ def test_every_collection_instance_gets_its_own_light(zenith, empty_scene, tmp_p
     assert np.allclose(texel_at(job, "Big/Tile", (0, 0, 0)), SUN / math.pi, rtol=0.02)
     assert np.all(texel_at(job, "Roofed/Tile", (5, 0, 0)) < 0.02 * SUN / math.pi)
     # No two pieces' texels overlap: rasterise every baked surface's UVs on its page.
-    from bl_ext.user_default.zenith.kernels.texels import rasterize_centres
-
-    owners = {}
-    for m in (m for m in job.meshes if m.bake):
-        w, h = job.layout.pages[m.page]
-        _, texel = rasterize_centres(m.lightmap_uv * np.array([w, h], np.float32), w, h)
-        for t in np.unique(texel):
-            owners.setdefault((m.page, int(t)), set()).add(m.name)
-    assert max(len(o) for o in owners.values()) == 1
+    assert most_surfaces_on_a_texel(job) == 1
     camera = add_cameras([((0, -0.01, 12), (0, 0, 0))], lens=24)[0]
     rgba, _ = lightmap_views([camera], str(tmp_path), resolution=(200, 150), normals=False)[0]
     assert np.allclose(camera_pixel(rgba, camera, (-5, -0.3, 0)), 0.8 * SUN / math.pi, rtol=0.05)
@@ -240,15 +245,7 @@ def test_pieces_of_one_collection_that_share_a_mesh_each_get_their_own_light(zen
     for name, top in (("Post", (-0.6, 0, 1.0)), ("Post Twin", (0.6, 0, 1.5))):
         assert np.allclose(texel_at(job, f"Open/{name}", (top[0] - 3, 0, top[2])), SUN / math.pi, rtol=0.02)
         assert np.all(texel_at(job, f"Covered/{name}", (top[0] + 3, 0, top[2])) < 0.02 * SUN / math.pi)
-    from bl_ext.user_default.zenith.kernels.texels import rasterize_centres
-
-    owners = {}
-    for m in (m for m in job.meshes if m.bake):
-        w, h = job.layout.pages[m.page]
-        _, texel = rasterize_centres(m.lightmap_uv * np.array([w, h], np.float32), w, h)
-        for t in np.unique(texel):
-            owners.setdefault((m.page, int(t)), set()).add(m.name)
-    assert max(len(o) for o in owners.values()) == 1
+    assert most_surfaces_on_a_texel(job) == 1
     camera = add_cameras([((0, -0.01, 10), (0, 0, 0))], lens=30)[0]
     rgba, _ = lightmap_views([camera], str(tmp_path), resolution=(200, 150), normals=False)[0]
     assert np.allclose(camera_pixel(rgba, camera, (-2.4, 0, 1.5)), 0.8 * SUN / math.pi, rtol=0.05)
@@ -327,7 +324,6 @@ def test_the_modular_level_bakes_every_surface_on_texels_of_its_own_and_matches_
     sys.path.insert(0, os.path.join(ROOT, "demo"))
     import modular
     from bl_ext.user_default.zenith.addon.bake import BakeJob
-    from bl_ext.user_default.zenith.kernels.texels import rasterize_centres
     import view
 
     scene = modular.build()
@@ -338,14 +334,7 @@ def test_the_modular_level_bakes_every_surface_on_texels_of_its_own_and_matches_
     assert {"Colonnade", "Gate", "Crate", "Crate 1", "Crate 2", "Pipe", "Sign"} <= baked
     assert not report["shadows_only_objects"], report["shadows_only_objects"]
     assert not any("texels are shared" in w for w in report["warnings"]), report["warnings"]
-    owners = {}
-    for m in (m for m in job.meshes if m.bake):
-        w, h = job.layout.pages[m.page]
-        _, texel = rasterize_centres(m.lightmap_uv * np.array([w, h], np.float32), w, h)
-        assert len(np.unique(texel)) == len(texel), m.name
-        for t in np.unique(texel):
-            owners.setdefault((m.page, int(t)), []).append(m.name)
-    assert max(len(o) for o in owners.values()) == 1
+    assert most_surfaces_on_a_texel(job) == 1
     cameras = view.add_cameras(MODULAR_VIEWS)
     view.show_only(list(scene.objects))
     ours = view.lightmap_views(cameras, str(tmp_path), "zenith", resolution=(128, 96))
