@@ -366,9 +366,7 @@ class BakeJob:
                 if slot.material is not None:
                     writeback.wire_material(slot.material, image, self.uv_name, show)
         self._finish_sky(image)
-        for _, _, (_, previous) in self._saved_evaluated:
-            writeback.forget_evaluated_uvs(previous)
-        self._saved_evaluated = []
+        self.keep_uvs()
         self.seconds["write"] = time.perf_counter() - t
         self.files = files
         self.scene.zenith.last_report = self.summary()
@@ -413,6 +411,13 @@ class BakeJob:
                 sky_prt.unwire_prt(mat)
             sky_relight.store_spec(self.scene, self.sky)
         sky_world.set_sky_world(self.scene, self.sky, sky_image_path(self.scene, self.folder))
+
+    def keep_uvs(self):
+        """The UVs stage 3 wrote stay: the helper meshes they replaced go, and rollback no longer
+        touches them (the end of a bake, or of Unwrap)."""
+        for _, _, (_, previous) in self._saved_evaluated:
+            writeback.forget_evaluated_uvs(previous)
+        self._saved_evaluated, self._saved_uvs, self._saved_instancers = [], [], []
 
     def rollback(self):
         """Put every UV map this job touched, and the sun light it drove, back as they were."""

@@ -120,10 +120,15 @@ class ZENITH_OT_unwrap(bpy.types.Operator):
     def execute(self, context):
         try:
             job = BakeJob(context, sky=None)  # UVs only: the sky and its sun stay as they are
+        except BakeError as error:
+            return _fail(self, error)
+        try:
             job.gather()
             job.unwrap()
             job.apply_uvs_and_snapshot()
+            job.keep_uvs()
         except BakeError as error:
+            job.rollback()
             return _fail(self, error)
         self.report({"INFO"}, f"Zenith: {len(job.layout.pages)} lightmap page(s)")
         return {"FINISHED"}

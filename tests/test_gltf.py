@@ -108,9 +108,9 @@ def test_the_baked_demo_level_exports_through_blender_s_gltf_exporter(zenith, em
     _encoding_losses(pages)
 
 
-# Measured on the demo level's draft page (6 texels/m): relative RMSE of the decoded page against
-# the half-float EXR over its lit texels (the files: 4.0, 0.12 and 0.24 bytes per texel).
-ENCODING_LOSS = {"hdr": 0.0023, "rgbm": 0.0016, "srgb": 0.0077}
+# Measured on the demo level's first draft page (6 texels/m, 128-texel pages): relative RMSE of the
+# decoded page against the half-float EXR over its lit texels.
+ENCODING_LOSS = {"hdr": 0.0023, "rgbm": 0.0016, "srgb": 0.0079}
 
 
 def _encoding_losses(pages):

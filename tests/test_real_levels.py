@@ -285,6 +285,9 @@ def test_an_array_s_copies_each_get_their_own_light_and_the_mesh_is_untouched(ze
         assert np.allclose(tops[:2], SUN / math.pi, rtol=0.02) and np.all(tops[2] < 0.02 * SUN / math.pi), tops
         assert list(ob.data.uv_layers.keys()) == uv_maps and [m.type for m in ob.modifiers] == ["ARRAY", "NODES"]
     assert len([o for o in bpy.data.objects if o.name.startswith("Zenith UV ")]) == 1
+    for _ in range(2):  # Unwrap alone replaces the helper too
+        assert bpy.ops.zenith.unwrap() == {"FINISHED"}
+    assert len([o for o in bpy.data.objects if o.name.startswith("Zenith UV ")]) == 1
     bpy.ops.zenith.clear()
     assert [m.type for m in ob.modifiers] == ["ARRAY"]
     assert not [o for o in bpy.data.objects if o.name.startswith("Zenith UV ")]
