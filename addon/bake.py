@@ -14,6 +14,7 @@ shadow preview and the relightable sky added.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -241,13 +242,9 @@ class BakeJob:
         depsgraph.update()
         self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
         self._shared_texel_warnings(self.meshes)
-        self.albedo_pages = self._surface_colors(self.meshes)
         pieces = [snapshot.instance_mesh(parent, piece, matrix, depsgraph, self.uv_name)
                   for parent, piece, matrix in self.pieces]
-        for m in pieces:  # no object of their own for Cycles' colour bakes: their socket values
-            if self.albedo_pages is not None and m.page is not None:
-                uv_px = m.lightmap_uv * np.array(self.layout.pages[m.page], np.float32)
-                self.albedo_pages[m.page] = surface.paint_triangles(self.albedo_pages[m.page], uv_px, m.albedo)
+        self.albedo_pages = self._surface_colors(self.meshes, pieces)
         self.meshes += pieces
         self.meshes += [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, False) for ob in self.casters]
         instanced, found = snapshot.instanced_surfaces(depsgraph, {m.name for m in pieces} |
@@ -312,28 +309,37 @@ class BakeJob:
         writeback.set_uv_transform(ob, scale, offset)
         ob[writeback.PAGE_KEY] = self.layout.page[k]
 
-    def _surface_colors(self, meshes):
-        """Where a baked object's material is not of plain values, every baked object's albedo and
+    def _surface_colors(self, meshes, pieces):
+        """Where a baked surface's material is not of plain values, every baked surface's albedo and
         emission per triangle, and the pages' albedo per texel, from Cycles' colour bakes
-        (``surface``); None (the socket values stand) where every material is plain."""
-        if not surface.needs_color_bake(self.targets, albedo=self.settings.bounces > 0):
+        (``surface``); None (the socket values stand) where every material is plain.  ``meshes``:
+        the targets' snapshots; ``pieces``: the collection instances' pieces' snapshots."""
+        piece_objects = [piece for _, piece, _ in self.pieces]
+        if not surface.needs_color_bake(self.targets + piece_objects, albedo=self.settings.bounces > 0):
             return None
-        usable = [(ob, m) for ob, m in zip(self.targets, meshes) if m.page is not None and m.lightmap_uv is not None]
-        moved = {ob.name for ob, _ in usable if snapshot.SCALE_KEY in ob}
-        own = [(ob, m) for ob, m in usable if ob.name not in moved and ob.type == "MESH"]  # baked on their own UVs
-        colors, baked = surface.surface_colors(self.scene, [ob for ob, _ in own], [m.page for _, m in own],
-                                               self.layout.pages, self.uv_name)
+        entries = [(ob, m, snapshot.uv_transform(ob)) for ob, m in zip(self.targets, meshes)]
+        entries += [(piece, m, _composed(snapshot.uv_transform(piece), snapshot.uv_transform(
+            parent, snapshot.INSTANCE_SCALE_KEY, snapshot.INSTANCE_OFFSET_KEY)))
+            for (parent, piece, _), m in zip(self.pieces, pieces)]
+        entries = [e for e in entries if e[1].page is not None and e[1].lightmap_uv is not None]
+        own = [(ob, m) for ob, m, (scale, offset) in entries  # baked on their own UVs
+               if ob.type == "MESH" and np.all(scale == 1.0) and not offset.any()]
+        with _in_scene(self.scene, [ob for ob, _ in own if ob in piece_objects]):
+            colors, baked = surface.surface_colors(self.scene, [ob for ob, _ in own], [m.page for _, m in own],
+                                                   self.layout.pages, self.uv_name)
         pages = [np.zeros((h, w, 3), np.float32) if c is None else c[0] for c, (w, h) in zip(colors, self.layout.pages)]
-        for ob, m in usable:
+        sources = {ob.data.name_full for ob, _ in own if ob.name in baked}
+        for ob, m, transform in entries:
             uv_px = m.lightmap_uv * np.array(self.layout.pages[m.page], np.float32)
-            if ob.name in moved and any(o.data == ob.data and o.name in baked for o, _ in own):
+            mine = any(o is ob and n is m for o, n in own)
+            if not mine and ob.type == "MESH" and ob.data.name_full in sources:
                 # The same mesh and materials: the colours its reference was baked with.
                 albedo, emission, covered, texel = surface.resample_shared(colors, self.layout.pages, m.page, uv_px,
-                                                                           *snapshot.uv_transform(ob))
+                                                                           *transform)
                 m.albedo, region = surface.triangle_means(albedo, covered, uv_px)
                 m.emission, _ = surface.triangle_means(emission, covered, uv_px)
                 pages[m.page].reshape(-1, 3)[texel] = region.reshape(-1, 3)[texel]
-            elif ob.name not in baked:  # its socket values stand, on its own texels too
+            elif not mine or ob.name not in baked:  # its socket values stand, on its own texels too
                 pages[m.page] = surface.paint_triangles(pages[m.page], uv_px, m.albedo)
             else:
                 _, emission, covered = colors[m.page]
@@ -504,6 +510,25 @@ class BakeJob:
             self.rollback()
             raise
         return self.report()
+
+
+def _composed(inner, outer):
+    """(scale, offset) of UV -> outer(inner(UV)), each a (scale (2,), offset (2,)) map."""
+    return inner[0] * outer[0], outer[0] * inner[1] + outer[1]
+
+
+@contextlib.contextmanager
+def _in_scene(scene, objects):
+    """``objects`` (collection instances' pieces, kept out of the scene) linked into ``scene`` for
+    the length of the block, so Cycles can bake their colours; unlinked again after."""
+    linked = [ob for ob in objects if scene not in ob.users_scene]
+    for ob in linked:
+        scene.collection.objects.link(ob)
+    try:
+        yield
+    finally:
+        for ob in linked:
+            scene.collection.objects.unlink(ob)
 
 
 def write_report(path: str, report: dict) -> None:

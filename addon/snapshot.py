@@ -305,7 +305,9 @@ def collection_instances(depsgraph, targets, uv_name: str):
         name = f"{parent.name}/{piece.name}"
         nested = inst.persistent_id[1] != NOT_NESTED
         if parent.instance_type != "COLLECTION" or nested:
-            reasons[name] = "an instance inside an instance" if nested else "an instance made by geometry nodes or particles"
+            reasons[name] = (f"an instance inside an instance (Make Instances Real on {parent.name} gives it a "
+                             "lightmap)" if nested else "an instance made by geometry nodes or particles (Make "
+                             "Instances Real gives it a lightmap)")
             unlit[piece.name_full] = piece
             continue
         if piece.name_full not in problems:

@@ -165,7 +165,7 @@ def test_surfaces_without_a_lightmap_show_their_own_shader_where_they_share_a_ma
     bpy.context.scene.collection.objects.link(empty)
     sun_down().rotation_euler = (tilt, 0, 0)
     job, report = bake(tmp_path)
-    assert report["shadows_only_objects"]["Outer Instance/Piece"] == "an instance inside an instance"
+    assert report["shadows_only_objects"]["Outer Instance/Piece"].startswith("an instance inside an instance")
     assert np.allclose(texel_at(job, "Ground", (6, 6, 0)), 0.5 * SUN / math.pi, rtol=0.02)
     camera = add_cameras([(tuple(np.array([0, -4, 3]) + 9 * normal), (0, -4, 3))], lens=35)[0]
     show_only([ground])
@@ -250,6 +250,61 @@ def test_pieces_of_one_collection_that_share_a_mesh_each_get_their_own_light(zen
     rgba, _ = lightmap_views([camera], str(tmp_path), resolution=(200, 150), normals=False)[0]
     assert np.allclose(camera_pixel(rgba, camera, (-2.4, 0, 1.5)), 0.8 * SUN / math.pi, rtol=0.05)
     assert np.all(camera_pixel(rgba, camera, (3.6, 0, 1.5)) < 0.05 * SUN / math.pi)
+
+
+def test_an_instance_inside_an_instance_gets_a_lightmap_once_the_outer_one_is_made_real(zenith, empty_scene,
+                                                                                      tmp_path):
+    """Cycles reads only the top instancer's and the object's attributes, so an instance inside an
+    instance casts shadows only, and its reason names the explicit way out: Make Instances Real on
+    the outer instance turns its pieces into real objects (of one mesh), which are baked."""
+    mat = diffuse_material("Kit")
+    kit = kit_collection(mat)
+    outer = bpy.data.collections.new("Block")
+    for k in range(2):
+        inner = bpy.data.objects.new(f"Inner {k}", None)
+        inner.instance_type, inner.instance_collection, inner.location = "COLLECTION", kit, (3 * k, 0, 0)
+        outer.objects.link(inner)
+    block = place(outer, "Block Instance", (0, 0, 0))
+    plane("Ground", (10, 10), (1.5, 0, -0.5), material=mat)
+    sun_down()
+    _, report = bake(tmp_path)
+    reason = report["shadows_only_objects"]["Block Instance/Tile"]
+    assert "Make Instances Real on Block Instance" in reason, reason
+    bpy.ops.object.select_all(action="DESELECT")
+    block.select_set(True)
+    bpy.context.view_layer.objects.active = block
+    bpy.ops.object.duplicates_make_real(use_base_parent=True, use_hierarchy=True)
+    job, report = bake(tmp_path)
+    baked = [n for n in report["baked_objects"] if n.startswith("Tile")]  # real objects of one mesh now
+    assert len(baked) == 2, report["baked_objects"]
+    for name in baked:
+        where = bpy.data.objects[name].matrix_world.translation
+        assert np.allclose(texel_at(job, name, tuple(where)), SUN / math.pi, rtol=0.02), name
+    assert most_surfaces_on_a_texel(job) == 1
+
+
+def test_a_textured_kit_bounces_its_texture_s_colour_in_every_instance(zenith, empty_scene, tmp_path):
+    """Cycles' colour bakes reach the pieces of collection instances (linked into the scene while
+    they bake): a red and blue checker on the kit's Base Color bounces as its mean, (0.5, 0, 0.5),
+    in every instance, not as the socket's unused grey."""
+    mat = diffuse_material("Checker")
+    tree = mat.node_tree
+    checker = tree.nodes.new("ShaderNodeTexChecker")
+    checker.inputs["Color1"].default_value, checker.inputs["Color2"].default_value = (1, 0, 0, 1), (0, 0, 1, 1)
+    checker.inputs["Scale"].default_value = 8.0
+    tree.links.new(checker.outputs["Color"], tree.nodes["Principled BSDF"].inputs["Base Color"])
+    kit = kit_collection(mat)
+    for k in range(3):
+        place(kit, f"Room {k}", (5 * k, 0, 0), scale=1.0 + 0.25 * k)
+    sun_down()
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    job = BakeJob(bpy.context, "draft", str(tmp_path), bounces=1)
+    job.run_blocking()
+    for m in (m for m in job.meshes if m.bake):
+        mean = np.average(m.albedo, axis=0, weights=m.triangle_areas())
+        assert np.allclose(mean, (0.5, 0.0, 0.5), atol=0.06), (m.name, mean)
+    assert "Tile" not in bpy.context.scene.objects and "Wall" not in bpy.context.scene.objects
 
 
 def test_a_lamp_in_a_collection_instance_lights_the_level(zenith, empty_scene, tmp_path):

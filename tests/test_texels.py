@@ -85,12 +85,12 @@ def test_footprint_samples_stay_inside_their_triangle_and_average_the_covered_sq
     assert len(positions_used) == below.sum() and set(uses) == {1, 2}
 
 
-def test_an_xatlas_atlas_outlives_its_unwrap_until_its_workers_have_settled():
+def test_an_xatlas_atlas_outlives_its_unwrap_until_its_workers_have_settled(monkeypatch):
     """xatlas's destructor can hang when it runs while a worker thread is on its way to sleep
     (kernels/atlas.py): an atlas is kept for ATLAS_SETTLE_SECONDS after its unwrap and
-    destroyed at the first unwrap after that, not at the end of its own."""
+    destroyed at the first unwrap after that, not at the end of its own.  The clock is the
+    test's, so a busy machine cannot stretch "at once"."""
     import gc
-    import time
     import weakref
 
     from kernels import atlas
@@ -98,15 +98,18 @@ def test_an_xatlas_atlas_outlives_its_unwrap_until_its_workers_have_settled():
     class Stand:  # stands for an xatlas.Atlas: only its lifetime matters here
         pass
 
+    clock = [1000.0]
+    monkeypatch.setattr(atlas.time, "monotonic", lambda: clock[0])
     first = Stand()
     gone = weakref.ref(first)
     atlas._retire(first)
     del first
     gc.collect()
     assert gone() is not None  # kept: its workers may still be going to sleep
+    clock[0] += atlas.ATLAS_SETTLE_SECONDS * 0.5
     atlas._retire(Stand())
-    assert gone() is not None  # a second unwrap at once keeps it too
-    time.sleep(atlas.ATLAS_SETTLE_SECONDS * 1.2)
+    assert gone() is not None  # a second unwrap soon after keeps it too
+    clock[0] += atlas.ATLAS_SETTLE_SECONDS * 1.2
     atlas._retire(Stand())
     gc.collect()
     assert gone() is None  # settled, then destroyed by the next unwrap
