@@ -127,6 +127,7 @@ class BakeJob:
         self._saved_uvs = []  # (object, previous UV values or None, previous page)
         self._saved_instancers = []  # (collection instance, its previous scale and offset)
         self._saved_evaluated = []  # (object, previous page, what write_evaluated_uvs returned)
+        self._saved_nodes = []  # (object, what write_instance_values returned)
         self.phase, self.fraction = "starting", 0.0
 
     # stage 1 (main)
@@ -146,13 +147,17 @@ class BakeJob:
             self._material_warnings()
         self.originals = [self._original(ob, depsgraph=depsgraph) for ob in self.targets]
         self.instancers = [None] * len(self.targets)  # per original: the collection instance it is a piece of
-        for parent, piece, matrix in self.pieces:
-            _, snap, loops = self._original(piece, matrix)
-            snap.name = f"{parent.name}/{piece.name}"
-            snap.shared_layout = (parent.instance_collection.name_full, parent.name_full, piece.name_full,
-                                  piece.data.name_full)
+        for placed in self.pieces:
+            parent, piece = placed.parent, placed.ob
+            _, snap, loops = self._original(piece, placed.matrix)
+            snap.name = placed.name
+            if placed.index is None:
+                block, instance = parent.instance_collection.name_full, parent.name_full
+            else:  # every geometry-nodes instance of one object is an instance of its block
+                block, instance = f"nodes: {piece.name_full}", f"{parent.name_full}#{placed.index}"
+            snap.shared_layout = (block, instance, piece.name_full, piece.data.name_full)
             self.originals.append((piece, snap, loops))
-            self.instancers.append(parent)
+            self.instancers.append(placed)
         self.cache_dir = cache_folder(self.folder)
         self.seconds["snapshot"] = time.perf_counter() - t
 
@@ -207,14 +212,19 @@ class BakeJob:
     def apply_uvs_and_snapshot(self):
         t = time.perf_counter()
         depsgraph = bpy.context.evaluated_depsgraph_get()
-        laid = [(entry, parent) for entry, parent in zip(self.originals, self.instancers) if len(entry[1].triangles)]
-        for k, ((ob, snap, loops), parent) in enumerate(laid):
+        laid = [(entry, placed) for entry, placed in zip(self.originals, self.instancers) if len(entry[1].triangles)]
+        self._node_values = {}  # {parent name: (parent, {instance index: (scale, offset)})}
+        for k, ((ob, snap, loops), placed) in enumerate(laid):
             page, shared = self.layout.page[k], self.layout.shared[k]
-            if parent is None and snapshot.unwraps_evaluated(ob):
+            if placed is None and snapshot.unwraps_evaluated(ob):
                 self._saved_evaluated.append((ob, ob.get(writeback.PAGE_KEY), writeback.write_evaluated_uvs(
                     ob, depsgraph, self.uv_name, self.layout.uv[k], loops, page)))
                 continue
+            parent = placed.parent if placed is not None and placed.index is None else None
             self._save_uvs(ob, parent)
+            if placed is not None and placed.index is not None:
+                values = self._node_values.setdefault(placed.parent.name_full, (placed.parent, {}))[1]
+                values[placed.index] = (np.ones(2), np.zeros(2))  # the reference instance; else moved below
             member = self.layout.member_shared[k]
             if shared is None and member is not None:  # a piece of the same mesh as another piece
                 ref, scale, offset = member
@@ -223,11 +233,13 @@ class BakeJob:
             elif shared is not None:  # the reference writes the mesh's UVs; this object moves them
                 ref, scale, offset = shared
                 offset = offset + np.array([page - scale[0] * self.layout.page[ref], 0.0])
-                if parent is None:
+                if placed is None:
                     writeback.set_uv_transform(ob, scale, offset)
                     ob[writeback.PAGE_KEY] = page
-                else:
+                elif parent is not None:
                     writeback.set_uv_transform(parent, scale, offset, instance=True)
+                else:
+                    values[placed.index] = (scale, offset)
             elif ob.data.library is not None:
                 self._move_linked_uvs(ob, snap, k)
             else:
@@ -235,6 +247,8 @@ class BakeJob:
                 writeback.clear_uv_transform(ob)
                 if parent is not None:
                     writeback.clear_uv_transform(parent, instance=True)
+        for parent, values in self._node_values.values():
+            self._saved_nodes.append((parent, writeback.write_instance_values(parent, values)))
         if self.sky is not None and self.sky.sun_light:
             sun, created = sky_sun.sun_object(self.scene, create=True)
             self._sun = (sun, sky_sun.sun_state(sun), created)
@@ -242,12 +256,12 @@ class BakeJob:
         depsgraph.update()
         self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
         self._shared_texel_warnings(self.meshes)
-        pieces = [snapshot.instance_mesh(parent, piece, matrix, depsgraph, self.uv_name)
-                  for parent, piece, matrix in self.pieces]
+        pieces = [snapshot.instance_mesh(placed, self._instance_transform(placed), depsgraph, self.uv_name)
+                  for placed in self.pieces]
         self.albedo_pages = self._surface_colors(self.meshes, pieces)
         self.meshes += pieces
         self.meshes += [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, False) for ob in self.casters]
-        instanced, found = snapshot.instanced_surfaces(depsgraph, {m.name for m in pieces} |
+        instanced, found = snapshot.instanced_surfaces(depsgraph, {p.key for p in self.pieces} |
                                                        {ob.name for ob in self.targets})
         self.meshes += instanced
         self._instanced_warnings(found)
@@ -280,6 +294,12 @@ class BakeJob:
                 self.warnings.append(f"{ob.name}: {fraction:.0%} of its texels are shared by two surfaces, as "
                                      f"{stack} repeat its lightmap UVs; apply them (Ctrl+A) to give every copy "
                                      "its own light")
+
+    def _instance_transform(self, placed):
+        """(scale (2,), offset (2,)) that moves a placed piece's UVs to its instance's region."""
+        if placed.index is None:
+            return snapshot.uv_transform(placed.parent, snapshot.INSTANCE_SCALE_KEY, snapshot.INSTANCE_OFFSET_KEY)
+        return self._node_values[placed.parent.name_full][1][placed.index]
 
     def _save_uvs(self, ob, parent=None):
         """Remember what the bake is about to change of ``ob``, its mesh and the collection instance
@@ -314,13 +334,12 @@ class BakeJob:
         emission per triangle, and the pages' albedo per texel, from Cycles' colour bakes
         (``surface``); None (the socket values stand) where every material is plain.  ``meshes``:
         the targets' snapshots; ``pieces``: the collection instances' pieces' snapshots."""
-        piece_objects = [piece for _, piece, _ in self.pieces]
+        piece_objects = [placed.ob for placed in self.pieces]
         if not surface.needs_color_bake(self.targets + piece_objects, albedo=self.settings.bounces > 0):
             return None
         entries = [(ob, m, snapshot.uv_transform(ob)) for ob, m in zip(self.targets, meshes)]
-        entries += [(piece, m, _composed(snapshot.uv_transform(piece), snapshot.uv_transform(
-            parent, snapshot.INSTANCE_SCALE_KEY, snapshot.INSTANCE_OFFSET_KEY)))
-            for (parent, piece, _), m in zip(self.pieces, pieces)]
+        entries += [(placed.ob, m, _composed(snapshot.uv_transform(placed.ob), self._instance_transform(placed)))
+                    for placed, m in zip(self.pieces, pieces)]
         entries = [e for e in entries if e[1].page is not None and e[1].lightmap_uv is not None]
         own = [(ob, m) for ob, m, (scale, offset) in entries  # baked on their own UVs
                if ob.type == "MESH" and np.all(scale == 1.0) and not offset.any()]
@@ -364,8 +383,8 @@ class BakeJob:
         files = writeback.write_pages(self.folder, self.stem, self.result.pages)
         image = writeback.load_lightmap_image(files[0])
         show = self.scene.zenith.show_baked
-        pieces = list({piece.name_full: piece for _, piece, _ in self.pieces}.values())
-        writeback.mark_lightmapped(self.targets + [parent for parent, _, _ in self.pieces], self.unlit_pieces)
+        pieces = list({placed.ob.name_full: placed.ob for placed in self.pieces}.values())
+        writeback.mark_lightmapped(self.targets + [p.parent for p in self.pieces if p.index is None], self.unlit_pieces)
         for ob in self.targets + pieces:
             writeback.ensure_material_slot(ob)
             for slot in ob.material_slots:
@@ -382,7 +401,7 @@ class BakeJob:
         sky_settings.spec_to_scene(self.scene, self.sky)  # the panel shows what was baked
         if self._sun is not None:
             self.scene.zenith.sky.sun_object = self._sun[0]
-        materials = {slot.material for ob in self.targets + [p for _, p, _ in self.pieces]
+        materials = {slot.material for ob in self.targets + [p.ob for p in self.pieces]
                      for slot in ob.material_slots if slot.material}
         if self.sky is not None:
             self.sky_stats = {"spec": json.loads(self.sky.to_json())}
@@ -397,7 +416,7 @@ class BakeJob:
             coloured = next(p for p in pages if p is not None).ndim == 4
             # Only materials of objects the sky reaches get the sky node (and their pages).
             dark = set(self.result.stats.get("sky_unreached_objects", []))
-            lit = {slot.material for ob in self.targets + [p for _, p, _ in self.pieces] if ob.name not in dark
+            lit = {slot.material for ob in self.targets + [p.ob for p in self.pieces] if ob.name not in dark
                    for slot in ob.material_slots if slot.material}
             for mat in materials:
                 if mat in lit:
@@ -423,7 +442,9 @@ class BakeJob:
         touches them (the end of a bake, or of Unwrap)."""
         for _, _, (_, previous) in self._saved_evaluated:
             writeback.forget_evaluated_uvs(previous)
-        self._saved_evaluated, self._saved_uvs, self._saved_instancers = [], [], []
+        for _, (_, previous) in self._saved_nodes:
+            writeback.forget_evaluated_uvs(previous)
+        self._saved_evaluated, self._saved_uvs, self._saved_instancers, self._saved_nodes = [], [], [], []
 
     def rollback(self):
         """Put every UV map this job touched, and the sun light it drove, back as they were."""
@@ -437,6 +458,9 @@ class BakeJob:
                 sky_sun.restore_sun(sun, state)
                 self.view_layer.update()  # its matrix_world from the channels put back
             self._sun = None
+        for ob, before in reversed(self._saved_nodes):
+            writeback.restore_instance_values(ob, before)
+        self._saved_nodes = []
         for ob, page, before in reversed(self._saved_evaluated):
             writeback.restore_evaluated_uvs(ob, before)
             if page is None:
@@ -482,7 +506,7 @@ class BakeJob:
             "phase_seconds": phases,
             "unwrapped_meshes": self.layout.unwrapped if self.layout else 0,
             "baked_objects": [ob.name for ob in getattr(self, "targets", [])]
-                             + [f"{parent.name}/{piece.name}" for parent, piece, _ in getattr(self, "pieces", [])],
+                             + [placed.name for placed in getattr(self, "pieces", [])],
             "shadows_only_objects": getattr(self, "shadow_only", {}),  # name: why it gets no lightmap
             "files": getattr(self, "files", []),
             "warnings": self.warnings,

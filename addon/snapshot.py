@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import bpy
 import numpy as np
@@ -264,10 +265,13 @@ def own_surface(inst) -> bool:
 
 
 def _mesh_kept_in(piece, collection) -> bool:
-    """True where every object that uses the piece's mesh is a piece of ``collection`` itself."""
+    """True where the piece alone uses its mesh, or every object that does is a piece of
+    ``collection`` itself."""
     mesh = piece.data
     if mesh.users - int(mesh.use_fake_user) <= 1:
         return True
+    if collection is None:
+        return False
     inside = {ob.name_full for ob in collection.objects}
     users = [ob for ob in bpy.data.objects if ob.data == mesh]
     return len(users) == mesh.users - int(mesh.use_fake_user) and all(ob.name_full in inside for ob in users)
@@ -291,39 +295,76 @@ def _piece_problem(piece, collection, targets: set, uv_name: str) -> str | None:
     return None
 
 
+class Piece(NamedTuple):
+    """One placed piece: ``ob`` (an original mesh object) placed by ``parent`` at ``matrix``, as a
+    collection instance's piece (``index`` None) or as geometry-nodes instance ``index``."""
+
+    parent: object
+    ob: object
+    matrix: np.ndarray
+    index: int | None = None
+
+    @property
+    def key(self) -> tuple:
+        return (self.parent.name_full, self.ob.name_full, self.index)
+
+    @property
+    def name(self) -> str:
+        suffix = "" if self.index is None else f" {self.index}"
+        return f"{self.parent.name}/{self.ob.name}{suffix}"
+
+
+def _instance_kind(inst) -> str | None:
+    """'collection' or 'nodes' for a one-level collection or geometry-nodes instance of an
+    object, else None (nested, particles, instanced geometry)."""
+    parent, ids = inst.parent.original, inst.persistent_id
+    if parent.instance_type == "COLLECTION":
+        return "collection" if ids[1] == NOT_NESTED else None
+    if parent.particle_systems or inst.object.original == parent or ids[0] != 0 or ids[2] != NOT_NESTED:
+        return None
+    return "nodes"
+
+
 def collection_instances(depsgraph, targets, uv_name: str):
-    """(pieces, reasons, unlit): the one-level collection instances whose pieces get lightmaps, as
-    [(instancer, piece, 4x4 world matrix)] of original objects, {instancer/piece: why not} for
-    the other instances, and the instanced objects with a lightmap in none of their instances.
-    A piece gets a lightmap in every instance of its collection or in none."""
+    """(pieces, reasons, unlit): the one-level collection and geometry-nodes instances whose pieces
+    get lightmaps, as [Piece] of original objects, {instancer/piece: why not} for the other
+    instances, and the instanced objects with a lightmap in none of their instances.  A piece
+    gets a lightmap in every instance of its kind or in none."""
     names = {ob.name_full for ob in targets}
     pieces, reasons, problems, unlit = [], {}, {}, {}
     for inst in depsgraph.object_instances:
         if not inst.is_instance or inst.object.type not in ("MESH", *SURFACE_TYPES) or own_surface(inst):
             continue
-        parent, piece = inst.parent.original, inst.object.original
+        parent, piece, kind = inst.parent.original, inst.object.original, _instance_kind(inst)
         name = f"{parent.name}/{piece.name}"
-        nested = inst.persistent_id[1] != NOT_NESTED
-        if parent.instance_type != "COLLECTION" or nested:
+        if kind is None:
+            nested = parent.instance_type == "COLLECTION"
             reasons[name] = (f"an instance inside an instance (Make Instances Real on {parent.name} gives it a "
-                             "lightmap)" if nested else "an instance made by geometry nodes or particles (Make "
-                             "Instances Real gives it a lightmap)")
+                             "lightmap)" if nested else "an instance of geometry or particles (Make Instances "
+                             "Real gives it a lightmap)")
             unlit[piece.name_full] = piece
             continue
-        if piece.name_full not in problems:
-            problems[piece.name_full] = _piece_problem(piece, parent.instance_collection, names, uv_name)
-        if problems[piece.name_full] is not None:
-            reasons[name] = problems[piece.name_full]
+        key = (kind, piece.name_full)
+        if key not in problems:
+            home = parent.instance_collection if kind == "collection" else None
+            problems[key] = _piece_problem(piece, home, names, uv_name)
+        if problems[key] is None and any(k[1] == piece.name_full and k[0] != kind and problems[k] is None
+                                         for k in problems):
+            problems[key] = "placed both by a collection instance and by geometry nodes"
+        if problems[key] is not None:
+            reasons[name] = problems[key]
             unlit[piece.name_full] = piece
             continue
-        pieces.append((parent, piece, np.array(inst.matrix_world, np.float64)))
-    lit = {piece.name_full for _, piece, _ in pieces}
+        index = None if kind == "collection" else int(inst.persistent_id[1])
+        pieces.append(Piece(parent, piece, np.array(inst.matrix_world, np.float64), index))
+    lit = {piece.ob.name_full for piece in pieces}
     return pieces, reasons, [ob for key, ob in unlit.items() if key not in lit]
 
 
-def instance_mesh(parent, piece, matrix, depsgraph, uv_name) -> MeshSnapshot:
-    """Snapshot of one collection instance's piece (modifiers applied) at ``matrix``, its lightmap
-    UVs moved by the piece's and then the instancer's scale and offset."""
+def instance_mesh(placed: Piece, transform, depsgraph, uv_name) -> MeshSnapshot:
+    """Snapshot of one placed piece (modifiers applied), its lightmap UVs moved by the piece's
+    scale and offset and then by its instance's ``transform`` (scale (2,), offset (2,))."""
+    parent, piece, matrix = placed.parent, placed.ob, placed.matrix
     ob_eval = piece.evaluated_get(depsgraph)
     mesh = ob_eval.to_mesh()
     try:
@@ -334,17 +375,17 @@ def instance_mesh(parent, piece, matrix, depsgraph, uv_name) -> MeshSnapshot:
         ob_eval.to_mesh_clear()
     page = None
     if uv is not None and len(uv) and np.all(np.isfinite(uv)):
-        uv = uv_of_object(parent, uv_of_object(piece, uv), INSTANCE_SCALE_KEY, INSTANCE_OFFSET_KEY)
+        uv = (uv_of_object(piece, uv) * transform[0] + transform[1]).astype(np.float32)
         page = int(np.floor(np.median(uv[..., 0])))
         uv = uv - np.array([page, 0.0], np.float32)
-    return MeshSnapshot(f"{parent.name}/{piece.name}", world, verts, normals, albedo, emission,
+    return MeshSnapshot(placed.name, world, verts, normals, albedo, emission,
                         local_positions=local, lightmap_uv=uv, page=page, bake=True, casts_shadows=True,
                         resolution_scale=piece.zenith.resolution_scale)
 
 
 def instanced_surfaces(depsgraph, lightmapped=frozenset()):
     """Surfaces Blender renders that are not mesh objects of the scene, and not in ``lightmapped``
-    (the names of baked curves and text, and of baked instances as instancer/piece): collection, particle and geometry-nodes instances, curves, text,
+    (the names of baked curves and text, and baked pieces' Piece.key): collection, particle and geometry-nodes instances, curves, text,
     surfaces and metaballs, as meshes that cast shadows and bounce light.  Returns
     (snapshots, {kind: [names]}); an instance is named instancer/object."""
     snaps, found, cache = [], {}, {}
@@ -354,7 +395,8 @@ def instanced_surfaces(depsgraph, lightmapped=frozenset()):
             continue
         if inst.is_instance:
             kind, name = "instance", f"{inst.parent.name}/{ob.name}"
-            if name in lightmapped:
+            index = int(inst.persistent_id[1]) if _instance_kind(inst) == "nodes" else None
+            if (inst.parent.original.name_full, ob.original.name_full, index) in lightmapped:
                 continue
         elif ob.type in SURFACE_TYPES and ob.name not in lightmapped:
             kind, name = SURFACE_TYPES[ob.type], ob.name

@@ -146,12 +146,48 @@ def _uv_node_group(uv_name: str):
     return tree
 
 
-def uv_source(ob):
-    """The helper object whose mesh holds ``ob``'s evaluated lightmap UVs, or None."""
-    md = ob.modifiers.get(UV_MODIFIER) if hasattr(ob, "modifiers") else None
+INSTANCE_MODIFIER = "Zenith Instance Lightmap"  # per geometry-nodes instance: scale, offset, lightmapped
+INSTANCE_VALUES = (INSTANCE_SCALE_KEY, INSTANCE_OFFSET_KEY, LIGHTMAPPED_KEY)
+
+
+def helper_source(ob, modifier: str = UV_MODIFIER):
+    """The helper object the Zenith modifier ``modifier`` of ``ob`` reads, or None."""
+    md = ob.modifiers.get(modifier) if hasattr(ob, "modifiers") else None
     if md is None or md.node_group is None:
         return None
     return md[md.node_group.interface.items_tree["Source"].identifier]
+
+
+def uv_source(ob):
+    """The helper object whose mesh holds ``ob``'s evaluated lightmap UVs, or None."""
+    return helper_source(ob, UV_MODIFIER)
+
+
+def _attach(ob, modifier: str, group, helper):
+    """The Zenith modifier ``modifier`` (node group ``group``) last in ``ob``'s stack, reading
+    ``helper``; returns (the modifier was there, the helper it read) for ``_detach``."""
+    md = ob.modifiers.get(modifier)
+    before = (md is not None, helper_source(ob, modifier))
+    if md is None:
+        md = ob.modifiers.new(modifier, "NODES")
+    md.node_group = group
+    md[group.interface.items_tree["Source"].identifier] = helper
+    ob.modifiers.move(list(ob.modifiers).index(md), len(ob.modifiers) - 1)
+    ob.update_tag()
+    return before
+
+
+def _detach(ob, modifier: str, before=(False, None)) -> None:
+    """Undo ``_attach``: the earlier helper back, or no modifier where there was none."""
+    helper = helper_source(ob, modifier)
+    md = ob.modifiers.get(modifier)
+    existed, previous = before
+    if not existed and md is not None:
+        ob.modifiers.remove(md)
+    elif md is not None:
+        md[md.node_group.interface.items_tree["Source"].identifier] = previous
+    _remove_helper(helper)
+    ob.update_tag()
 
 
 def write_evaluated_uvs(ob, depsgraph, uv_name: str, uv: np.ndarray, loops: np.ndarray, page: int):
@@ -164,31 +200,70 @@ def write_evaluated_uvs(ob, depsgraph, uv_name: str, uv: np.ndarray, loops: np.n
     values[loops.ravel()] = (uv + np.array([page, 0.0], np.float32)).reshape(-1, 2)
     layer = mesh.uv_layers.get(uv_name) or mesh.uv_layers.new(name=uv_name)
     layer.uv.foreach_set("vector", values.ravel())
-    helper = bpy.data.objects.new(UV_SOURCE_PREFIX + ob.name, mesh)
-    md = ob.modifiers.get(UV_MODIFIER)
-    before = (md is not None, uv_source(ob))
-    if md is None:
-        md = ob.modifiers.new(UV_MODIFIER, "NODES")
-    md.node_group = _uv_node_group(uv_name)
-    md[md.node_group.interface.items_tree["Source"].identifier] = helper
-    ob.modifiers.move(list(ob.modifiers).index(md), len(ob.modifiers) - 1)
+    before = _attach(ob, UV_MODIFIER, _uv_node_group(uv_name), bpy.data.objects.new(UV_SOURCE_PREFIX + ob.name, mesh))
     ob[PAGE_KEY] = page
-    ob.update_tag()
     return before
 
 
 def restore_evaluated_uvs(ob, before=(False, None)) -> None:
-    """Undo write_evaluated_uvs (``before`` what it returned): the earlier helper back, or no
-    modifier where there was none."""
-    helper = uv_source(ob)
-    md = ob.modifiers.get(UV_MODIFIER)
-    existed, previous = before
-    if not existed and md is not None:
-        ob.modifiers.remove(md)
-    elif md is not None:
-        md[md.node_group.interface.items_tree["Source"].identifier] = previous
-    _remove_helper(helper)
-    ob.update_tag()
+    """Undo write_evaluated_uvs (``before`` what it returned)."""
+    _detach(ob, UV_MODIFIER, before)
+
+
+def _instance_node_group():
+    """The node group that stores, on each instance of its geometry, the INSTANCE_VALUES its
+    Source object's mesh holds on the vertex of the instance's index."""
+    tree = bpy.data.node_groups.get(INSTANCE_MODIFIER)
+    if tree is not None:
+        return tree
+    tree = bpy.data.node_groups.new(INSTANCE_MODIFIER, "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Source", in_out="INPUT", socket_type="NodeSocketObject")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    nodes, links = tree.nodes, tree.links
+    given, out = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
+    source, index = nodes.new("GeometryNodeObjectInfo"), nodes.new("GeometryNodeInputIndex")
+    links.new(given.outputs[1], source.inputs["Object"])
+    geometry = given.outputs[0]
+    for name in INSTANCE_VALUES:
+        named, sample = nodes.new("GeometryNodeInputNamedAttribute"), nodes.new("GeometryNodeSampleIndex")
+        store = nodes.new("GeometryNodeStoreNamedAttribute")
+        named.data_type, sample.data_type, sample.domain = "FLOAT_VECTOR", "FLOAT_VECTOR", "POINT"
+        store.data_type, store.domain = "FLOAT_VECTOR", "INSTANCE"
+        named.inputs["Name"].default_value = store.inputs["Name"].default_value = name
+        links.new(source.outputs["Geometry"], sample.inputs["Geometry"])
+        links.new(named.outputs["Attribute"], sample.inputs["Value"])
+        links.new(index.outputs["Index"], sample.inputs["Index"])
+        links.new(geometry, store.inputs["Geometry"])
+        links.new(sample.outputs["Value"], store.inputs["Value"])
+        geometry = store.outputs["Geometry"]
+    links.new(geometry, out.inputs[0])
+    return tree
+
+
+def write_instance_values(ob, values: dict):
+    """Per geometry-nodes instance of ``ob`` with a lightmap (``values``: {instance index: (scale
+    (2,), offset (2,))}), its lightmap scale and offset and a lightmapped mark, stored on the
+    instance by a Geometry Nodes modifier at the end of ``ob``'s stack from a helper mesh (one
+    vertex per instance index); the other instances get none (they show their own shader).
+    Read by Attribute nodes of type Instancer, which look at an instance's attributes first."""
+    count = max(values) + 1
+    columns = {name: np.zeros((count, 3), np.float32) for name in INSTANCE_VALUES}
+    for index, (scale, offset) in values.items():
+        columns[INSTANCE_SCALE_KEY][index, :2] = np.asarray(scale) - 1.0
+        columns[INSTANCE_OFFSET_KEY][index, :2] = offset
+        columns[LIGHTMAPPED_KEY][index] = 1.0
+    mesh = bpy.data.meshes.new(UV_SOURCE_PREFIX + ob.name + " instances")
+    mesh.vertices.add(count)
+    for name, column in columns.items():
+        mesh.attributes.new(name, "FLOAT_VECTOR", "POINT").data.foreach_set("vector", column.ravel())
+    helper = bpy.data.objects.new(UV_SOURCE_PREFIX + ob.name + " instances", mesh)
+    return _attach(ob, INSTANCE_MODIFIER, _instance_node_group(), helper)
+
+
+def restore_instance_values(ob, before=(False, None)) -> None:
+    """Undo write_instance_values (``before`` what it returned)."""
+    _detach(ob, INSTANCE_MODIFIER, before)
 
 
 def forget_evaluated_uvs(previous) -> None:
@@ -490,7 +565,9 @@ def clear_lightmaps(scene) -> int:
         for key in (LIGHTMAPPED_KEY, NO_LIGHTMAP_KEY):
             ob.pop(key, None)
         clear_uv_transform(ob, instance=True)
-        if uv_source(ob) is not None or (hasattr(ob, "modifiers") and UV_MODIFIER in ob.modifiers):
+        if hasattr(ob, "modifiers") and INSTANCE_MODIFIER in ob.modifiers:
+            restore_instance_values(ob)
+        if hasattr(ob, "modifiers") and UV_MODIFIER in ob.modifiers:
             restore_evaluated_uvs(ob)
             ob.pop(PAGE_KEY, None)
             count += 1
@@ -512,7 +589,8 @@ def clear_lightmaps(scene) -> int:
     image = bpy.data.images.get(IMAGE_NAME)
     if image is not None:
         bpy.data.images.remove(image)
-    group = bpy.data.node_groups.get(UV_MODIFIER)
-    if group is not None and group.users == 0:
-        bpy.data.node_groups.remove(group)
+    for name in (UV_MODIFIER, INSTANCE_MODIFIER):
+        group = bpy.data.node_groups.get(name)
+        if group is not None and group.users == 0:
+            bpy.data.node_groups.remove(group)
     return count

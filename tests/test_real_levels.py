@@ -57,7 +57,7 @@ def most_surfaces_on_a_texel(job) -> int:
     from bl_ext.user_default.zenith.kernels.texels import rasterize_centres
 
     owners = {}
-    for m in (m for m in job.meshes if m.bake):
+    for m in (m for m in job.meshes if m.bake and m.page is not None):
         w, h = job.layout.pages[m.page]
         _, texel = rasterize_centres(m.lightmap_uv * np.array([w, h], np.float32), w, h)
         for t, count in zip(*np.unique(texel, return_counts=True)):
@@ -305,6 +305,55 @@ def test_a_textured_kit_bounces_its_texture_s_colour_in_every_instance(zenith, e
         mean = np.average(m.albedo, axis=0, weights=m.triangle_areas())
         assert np.allclose(mean, (0.5, 0.0, 0.5), atol=0.06), (m.name, mean)
     assert "Tile" not in bpy.context.scene.objects and "Wall" not in bpy.context.scene.objects
+
+
+def scatter(name, points, instanced):
+    """A points-only mesh object whose Geometry Nodes modifier places ``instanced`` (an object, as
+    an instance) on each point: a geometry-nodes scatter."""
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(points, [], [])
+    ob = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(ob)
+    tree = bpy.data.node_groups.new(name, "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    given, out = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
+    info, on_points = tree.nodes.new("GeometryNodeObjectInfo"), tree.nodes.new("GeometryNodeInstanceOnPoints")
+    info.inputs["Object"].default_value, info.inputs["As Instance"].default_value = instanced, True
+    tree.links.new(given.outputs[0], on_points.inputs["Points"])
+    tree.links.new(info.outputs["Geometry"], on_points.inputs["Instance"])
+    tree.links.new(on_points.outputs[0], out.inputs[0])
+    ob.modifiers.new("Scatter", "NODES").node_group = tree
+    return ob
+
+
+def test_every_geometry_nodes_instance_gets_its_own_light(zenith, empty_scene, tmp_path):
+    """Three instances of one plate scattered by geometry nodes, the third under a roof: each has
+    texels of its own, through per-instance attributes a Zenith Geometry Nodes modifier stores
+    (read by the materials' Attribute nodes of type Instancer), and Clear takes it away."""
+    mat = diffuse_material("Plate")
+    plate = plane("Plate", (1.2, 1.2), (0, 0, 0), material=mat)
+    bpy.context.scene.collection.objects.unlink(plate)  # only its instances are in the scene
+    plane("Ground", (14, 6), (0, 0, -2), material=diffuse_material("Ground"))
+    scattered = scatter("Scatter", [(-4, 0, 0), (0, 0, 0), (4, 0, 0)], plate)
+    plane("Roof", (2, 2), (4, 0, 2), material=mat).visible_camera = False
+    sun_down()
+    job, report = bake(tmp_path)
+    names = [f"Scatter/Plate {k}" for k in range(3)]
+    assert set(names) <= set(report["baked_objects"]), report
+    assert np.allclose(texel_at(job, names[0], (-4, 0, 0)), SUN / math.pi, rtol=0.02)
+    assert np.allclose(texel_at(job, names[1], (0, 0, 0)), SUN / math.pi, rtol=0.02)
+    assert np.all(texel_at(job, names[2], (4, 0, 0)) < 0.02 * SUN / math.pi)
+    assert np.all(texel_at(job, "Ground", (-4, 0, -2)) < 0.02 * SUN / math.pi)  # the plates cast shadows
+    assert most_surfaces_on_a_texel(job) == 1
+    camera = add_cameras([((0, -0.01, 12), (0, 0, 0))], lens=30)[0]
+    rgba, _ = lightmap_views([camera], str(tmp_path), resolution=(200, 150), normals=False)[0]
+    assert np.allclose(camera_pixel(rgba, camera, (-4, 0, 0)), 0.8 * SUN / math.pi, rtol=0.05)
+    assert np.allclose(camera_pixel(rgba, camera, (0, 0, 0)), 0.8 * SUN / math.pi, rtol=0.05)
+    assert np.all(camera_pixel(rgba, camera, (4, 0, 0)) < 0.05 * SUN / math.pi)
+    bpy.ops.zenith.clear()
+    assert [m.name for m in scattered.modifiers] == ["Scatter"]
+    assert not [o for o in bpy.data.objects if o.name.startswith("Zenith UV ")]
 
 
 def test_a_lamp_in_a_collection_instance_lights_the_level(zenith, empty_scene, tmp_path):
