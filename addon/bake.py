@@ -212,6 +212,29 @@ class BakeJob:
     def apply_uvs_and_snapshot(self):
         t = time.perf_counter()
         depsgraph = bpy.context.evaluated_depsgraph_get()
+        self._place_uvs(depsgraph)
+        if self.sky is not None and self.sky.sun_light:
+            sun, created = sky_sun.sun_object(self.scene, create=True)
+            self._sun = (sun, sky_sun.sun_state(sun), created)
+            sky_sun.drive_sun(sun, self.sky, cache_dir=self.cache_dir)
+        depsgraph.update()
+        self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
+        self._shared_texel_warnings(self.meshes)
+        pieces = [snapshot.instance_mesh(placed, self._instance_transform(placed), depsgraph, self.uv_name)
+                  for placed in self.pieces]
+        self.albedo_pages = self._surface_colors(self.meshes, pieces)
+        self.meshes += pieces
+        self.meshes += [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, False) for ob in self.casters]
+        instanced, found = snapshot.instanced_surfaces(depsgraph, {p.key for p in self.pieces} |
+                                                       {ob.name for ob in self.targets})
+        self.meshes += instanced
+        self._instanced_warnings(found)
+        self.lights = snapshot.light_snapshots(self.scene, depsgraph, self.view_layer)
+        self.seconds["snapshot"] += time.perf_counter() - t
+
+    def _place_uvs(self, depsgraph):
+        """Every laid-out surface's lightmap UVs where its materials read them: in its mesh, as an
+        object's or an instancer's scale and offset, per geometry-nodes instance, or in a helper."""
         laid = [(entry, placed) for entry, placed in zip(self.originals, self.instancers) if len(entry[1].triangles)]
         self._node_values = {}  # {parent name: (parent, {instance index: (scale, offset)})}
         for k, ((ob, snap, loops), placed) in enumerate(laid):
@@ -249,24 +272,6 @@ class BakeJob:
                     writeback.clear_uv_transform(parent, instance=True)
         for parent, values in self._node_values.values():
             self._saved_nodes.append((parent, writeback.write_instance_values(parent, values)))
-        if self.sky is not None and self.sky.sun_light:
-            sun, created = sky_sun.sun_object(self.scene, create=True)
-            self._sun = (sun, sky_sun.sun_state(sun), created)
-            sky_sun.drive_sun(sun, self.sky, cache_dir=self.cache_dir)
-        depsgraph.update()
-        self.meshes = [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, True) for ob in self.targets]
-        self._shared_texel_warnings(self.meshes)
-        pieces = [snapshot.instance_mesh(placed, self._instance_transform(placed), depsgraph, self.uv_name)
-                  for placed in self.pieces]
-        self.albedo_pages = self._surface_colors(self.meshes, pieces)
-        self.meshes += pieces
-        self.meshes += [snapshot.evaluated_mesh(ob, depsgraph, self.uv_name, False) for ob in self.casters]
-        instanced, found = snapshot.instanced_surfaces(depsgraph, {p.key for p in self.pieces} |
-                                                       {ob.name for ob in self.targets})
-        self.meshes += instanced
-        self._instanced_warnings(found)
-        self.lights = snapshot.light_snapshots(self.scene, depsgraph, self.view_layer)
-        self.seconds["snapshot"] += time.perf_counter() - t
 
     def _instanced_warnings(self, found):
         """One line per kind of surface that casts shadows and bounces light but gets no lightmap."""
