@@ -389,7 +389,8 @@ class BakeJob:
         image = writeback.load_lightmap_image(files[0])
         show = self.scene.zenith.show_baked
         pieces = list({placed.ob.name_full: placed.ob for placed in self.pieces}.values())
-        writeback.mark_lightmapped(self.targets + [p.parent for p in self.pieces if p.index is None], self.unlit_pieces)
+        writeback.mark_lightmapped(self.scene, self.targets + [p.parent for p in self.pieces if p.index is None],
+                                   self.unlit_pieces)
         for ob in self.targets + pieces:
             writeback.ensure_material_slot(ob)
             for slot in ob.material_slots:

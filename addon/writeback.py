@@ -101,10 +101,11 @@ def clear_uv_transform(ob, instance: bool = False) -> None:
         ob.pop(key, None)
 
 
-def mark_lightmapped(lit, unlit) -> None:
-    """Set which objects show the baked light (see LIGHTMAPPED_KEY), and clear every other mark."""
+def mark_lightmapped(scene, lit, unlit) -> None:
+    """Set which objects show the baked light (see LIGHTMAPPED_KEY), and clear every other mark
+    in ``scene`` (another scene's bake keeps its own)."""
     lit_names, unlit_names = {ob.name_full for ob in lit}, {ob.name_full for ob in unlit}
-    for ob in bpy.data.objects:
+    for ob in {o.name_full: o for o in [*scene_objects(scene), *lit, *unlit]}.values():
         for key, names in ((LIGHTMAPPED_KEY, lit_names), (NO_LIGHTMAP_KEY, unlit_names)):
             if ob.name_full in names:
                 ob[key] = 1.0
