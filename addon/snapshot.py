@@ -320,9 +320,22 @@ def _instance_kind(inst) -> str | None:
     parent, ids = inst.parent.original, inst.persistent_id
     if parent.instance_type == "COLLECTION":
         return "collection" if ids[1] == NOT_NESTED else None
-    if parent.particle_systems or inst.object.original == parent or ids[0] != 0 or ids[2] != NOT_NESTED:
+    by_nodes = parent.instance_type == "NONE" and any(md.type == "NODES" for md in parent.modifiers)
+    if not by_nodes or parent.particle_systems or inst.object.original == parent or ids[0] != 0 \
+            or ids[1] == NOT_NESTED or ids[2] != NOT_NESTED:
         return None
     return "nodes"
+
+
+def _unmapped_kind(parent) -> str:
+    """What kind of instance ``parent`` makes that has no place for a map of its own."""
+    if parent.instance_type == "COLLECTION":
+        return "an instance inside an instance"
+    if parent.instance_type in ("VERTS", "FACES"):
+        return f"an instance on the {parent.instance_type.lower()} of {parent.name}"
+    if parent.particle_systems:
+        return "a particle instance"
+    return "an instance of geometry made in geometry nodes"
 
 
 def collection_instances(depsgraph, targets, uv_name: str):
@@ -338,10 +351,7 @@ def collection_instances(depsgraph, targets, uv_name: str):
         parent, piece, kind = inst.parent.original, inst.object.original, _instance_kind(inst)
         name = f"{parent.name}/{piece.name}"
         if kind is None:
-            nested = parent.instance_type == "COLLECTION"
-            reasons[name] = (f"an instance inside an instance (Make Instances Real on {parent.name} gives it a "
-                             "lightmap)" if nested else "an instance of geometry or particles (Make Instances "
-                             "Real gives it a lightmap)")
+            reasons[name] = f"{_unmapped_kind(parent)} (Make Instances Real on {parent.name} gives it a lightmap)"
             unlit[piece.name_full] = piece
             continue
         key = (kind, piece.name_full)
