@@ -165,14 +165,15 @@ class BakeJob:
         """(ob, snapshot of its own mesh at ``matrix`` or its own place, its loops), with the
         user's own lightmap UVs where the mesh has them; of its evaluated surface where that is
         what gets unwrapped (``snapshot.unwraps_evaluated``)."""
-        if depsgraph is not None and snapshot.unwraps_evaluated(ob):
+        evaluated = depsgraph is not None and snapshot.unwraps_evaluated(ob)
+        if evaluated:
             snap, loops = snapshot.evaluated_original(ob, depsgraph, ob.zenith.resolution_scale)
         else:
             snap, loops = snapshot.original_mesh(ob, self.uv_name, ob.zenith.resolution_scale, matrix)
         snap.shared_layout = snapshot.shared_layout_key(ob)
         if not np.all(np.isfinite(snap.positions)):
             raise BakeError(f"{ob.name}: vertex coordinates are NaN or infinite; fix the mesh or its transform")
-        if depsgraph is not None and snapshot.unwraps_evaluated(ob):
+        if evaluated:
             return ob, snap, loops
         mesh = ob.data
         if writeback.CREATED_UV_KEY not in mesh and self.uv_name in mesh.uv_layers:
@@ -250,12 +251,10 @@ class BakeJob:
                 values[placed.index] = (np.ones(2), np.zeros(2))  # the reference instance; else moved below
             member = self.layout.member_shared[k]
             if shared is None and member is not None:  # a piece of the same mesh as another piece
-                ref, scale, offset = member
-                writeback.set_uv_transform(ob, scale, offset + np.array([page - scale[0] * self.layout.page[ref], 0.0]))
+                writeback.set_uv_transform(ob, *self._udim_transform(member, page))
                 ob[writeback.PAGE_KEY] = page
             elif shared is not None:  # the reference writes the mesh's UVs; this object moves them
-                ref, scale, offset = shared
-                offset = offset + np.array([page - scale[0] * self.layout.page[ref], 0.0])
+                scale, offset = self._udim_transform(shared, page)
                 if placed is None:
                     writeback.set_uv_transform(ob, scale, offset)
                     ob[writeback.PAGE_KEY] = page
@@ -272,6 +271,12 @@ class BakeJob:
                     writeback.clear_uv_transform(parent, instance=True)
         for parent, values in self._node_values.values():
             self._saved_nodes.append((parent, writeback.write_instance_values(parent, values)))
+
+    def _udim_transform(self, moved, page):
+        """(scale, offset) on UDIM UVs of a layout's (reference, scale, offset) between page UVs:
+        from the reference's page to ``page``."""
+        ref, scale, offset = moved
+        return scale, offset + np.array([page - scale[0] * self.layout.page[ref], 0.0])
 
     def _instanced_warnings(self, found):
         """One line per kind of surface that casts shadows and bounces light but gets no lightmap."""
@@ -447,9 +452,9 @@ class BakeJob:
         """The UVs stage 3 wrote stay: the helper meshes they replaced go, and rollback no longer
         touches them (the end of a bake, or of Unwrap)."""
         for _, _, (_, previous) in self._saved_evaluated:
-            writeback.forget_evaluated_uvs(previous)
+            writeback.forget_helper(previous)
         for _, (_, previous) in self._saved_nodes:
-            writeback.forget_evaluated_uvs(previous)
+            writeback.forget_helper(previous)
         self._saved_evaluated, self._saved_uvs, self._saved_instancers, self._saved_nodes = [], [], [], []
 
     def rollback(self):

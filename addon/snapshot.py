@@ -40,9 +40,9 @@ def bake_objects(scene, view_layer=None):
             continue
         if not ob.visible_get(view_layer=view_layer):
             continue
-        settings = ob.zenith
-        if not settings.include or settings.shadows_only:
-            reasons[ob.name] = "Shadows Only is set" if settings.include else "left out of the bake"
+        left_out = _left_out(ob)
+        if left_out is not None:
+            reasons[ob.name] = left_out
             casters.append(ob)
             continue
         if ob.type == "MESH" and ob.data.library is not None and uv_name not in ob.data.uv_layers:
@@ -53,6 +53,14 @@ def bake_objects(scene, view_layer=None):
             continue
         targets.append(ob)
     return targets, casters, reasons, warnings
+
+
+def _left_out(ob) -> str | None:
+    """Why the object's own settings keep it from a lightmap, or None."""
+    settings = ob.zenith
+    if not settings.include:
+        return "left out of the bake"
+    return "Shadows Only is set" if settings.shadows_only else None
 
 
 COPYING_MODIFIERS = {"ARRAY", "MIRROR"}  # modifiers whose copies repeat the mesh's UVs
@@ -74,10 +82,14 @@ def evaluated_original(ob, depsgraph, scale):
         world, local, verts, loops, material, normals = mesh_arrays(mesh, ob_eval.matrix_world)
     finally:
         ob_eval.to_mesh_clear()
+    return _layout_snapshot(ob.name, world, local, verts, normals, scale), loops
+
+
+def _layout_snapshot(name, world, local, verts, normals, scale) -> MeshSnapshot:
+    """A snapshot for the UV layout only: shape, no colours."""
     t = len(verts)
-    snap = MeshSnapshot(ob.name, world, verts, normals, np.zeros((t, 3), np.float32),
-                        np.zeros((t, 3), np.float32), local_positions=local, resolution_scale=scale)
-    return snap, loops
+    return MeshSnapshot(name, world, verts, normals, np.zeros((t, 3), np.float32), np.zeros((t, 3), np.float32),
+                        local_positions=local, resolution_scale=scale)
 
 
 def shared_layout_key(ob) -> tuple[str, str, str] | None:
@@ -108,10 +120,24 @@ def mesh_arrays(mesh, matrix):
     loops = _get(tris, "loops", t, 3, np.int32)
     material = _get(tris, "material_index", t, 1, np.int32)
     normals = _get(mesh.corner_normals, "vector", len(mesh.loops), 3, np.float32).astype(np.float64)
-    normal_matrix = np.linalg.inv(m[:3, :3]).T if abs(np.linalg.det(m[:3, :3])) > SINGULAR_DETERMINANT else m[:3, :3]
-    normals = normals @ normal_matrix.T
+    normals = normals @ _normal_matrix(m).T
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
     return world, co, verts, loops, material, normals[loops].astype(np.float32)
+
+
+def _normal_matrix(m: np.ndarray) -> np.ndarray:
+    """The 3x3 that carries normals by the 4x4 transform ``m``: its inverse transpose, or the
+    matrix itself where it has no usable inverse."""
+    return np.linalg.inv(m[:3, :3]).T if abs(np.linalg.det(m[:3, :3])) > SINGULAR_DETERMINANT else m[:3, :3]
+
+
+def _on_page(uv):
+    """(UVs within their page, page) of an object's (T, 3, 2) UDIM lightmap UVs: tile k holds
+    page k; (uv, None) where they are missing or not finite."""
+    if uv is None or not len(uv) or not np.all(np.isfinite(uv)):
+        return uv, None
+    page = int(np.floor(np.median(uv[..., 0])))
+    return uv - np.array([page, 0.0], np.float32), page
 
 
 def loop_uv(mesh, name, loops):
@@ -185,11 +211,7 @@ def original_mesh(ob, uv_name, scale, matrix=None):
     is (an instance's), else the object's own."""
     mesh = ob.data
     world, local, verts, loops, material, normals = mesh_arrays(mesh, ob.matrix_world if matrix is None else matrix)
-    t = len(verts)
-    snap = MeshSnapshot(ob.name, world, verts, normals, np.zeros((t, 3), np.float32),
-                        np.zeros((t, 3), np.float32), local_positions=local,
-                        lightmap_uv=None, resolution_scale=scale)
-    return snap, loops
+    return _layout_snapshot(ob.name, world, local, verts, normals, scale), loops
 
 
 def evaluated_mesh(ob, depsgraph, uv_name, bake: bool) -> MeshSnapshot:
@@ -202,13 +224,7 @@ def evaluated_mesh(ob, depsgraph, uv_name, bake: bool) -> MeshSnapshot:
         uv = loop_uv(mesh, uv_name, loops) if bake else None
     finally:
         ob_eval.to_mesh_clear()
-    page = None
-    if uv is not None:
-        uv = uv_of_object(ob, uv)
-    if uv is not None and len(uv) and np.all(np.isfinite(uv)):
-        # Pages are UDIM tiles along U: tile k holds page k.
-        page = int(np.floor(np.median(uv[..., 0])))
-        uv = uv - np.array([page, 0.0], np.float32)
+    uv, page = _on_page(uv_of_object(ob, uv) if uv is not None else None)
     return MeshSnapshot(ob.name, world, verts, normals, albedo, emission, local_positions=local,
                         lightmap_uv=uv, page=page, bake=bake, casts_shadows=True,
                         resolution_scale=ob.zenith.resolution_scale)
@@ -248,8 +264,7 @@ def _local_arrays(ob):
 def _placed(name, arrays, matrix) -> MeshSnapshot:
     local, verts, normals, albedo, emission = arrays
     m = np.asarray(matrix, np.float64)
-    normal_matrix = np.linalg.inv(m[:3, :3]).T if abs(np.linalg.det(m[:3, :3])) > SINGULAR_DETERMINANT else m[:3, :3]
-    n = normals.reshape(-1, 3).astype(np.float64) @ normal_matrix.T
+    n = normals.reshape(-1, 3).astype(np.float64) @ _normal_matrix(m).T
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
     return MeshSnapshot(name, local @ m[:3, :3].T + m[:3, 3], verts, n.reshape(normals.shape).astype(np.float32),
                         albedo, emission, local_positions=local, bake=False, casts_shadows=True)
@@ -283,8 +298,9 @@ def _piece_problem(piece, collection, targets: set, uv_name: str) -> str | None:
         return None if piece.type not in SURFACE_TYPES else f"a {SURFACE_TYPES[piece.type]}: no mesh to keep UVs in"
     if piece.name_full in targets:
         return "also placed in the scene itself, where it has its own lightmap"
-    if not piece.zenith.include or piece.zenith.shadows_only:
-        return "Shadows Only is set" if piece.zenith.include else "left out of the bake"
+    left_out = _left_out(piece)
+    if left_out is not None:
+        return left_out
     if piece.data.library is not None:
         return "its mesh is linked from a library"
     if unwraps_evaluated(piece):
@@ -383,11 +399,9 @@ def instance_mesh(placed: Piece, transform, depsgraph, uv_name) -> MeshSnapshot:
         uv = loop_uv(mesh, uv_name, loops)
     finally:
         ob_eval.to_mesh_clear()
-    page = None
-    if uv is not None and len(uv) and np.all(np.isfinite(uv)):
+    if uv is not None:
         uv = (uv_of_object(piece, uv) * transform[0] + transform[1]).astype(np.float32)
-        page = int(np.floor(np.median(uv[..., 0])))
-        uv = uv - np.array([page, 0.0], np.float32)
+    uv, page = _on_page(uv)
     return MeshSnapshot(placed.name, world, verts, normals, albedo, emission,
                         local_positions=local, lightmap_uv=uv, page=page, bake=True, casts_shadows=True,
                         resolution_scale=piece.zenith.resolution_scale)

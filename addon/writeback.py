@@ -117,33 +117,45 @@ UV_MODIFIER = "Zenith Lightmap UV"  # the Geometry Nodes modifier and its node g
 UV_SOURCE_PREFIX = "Zenith UV "  # the helper meshes (outside every scene) that hold evaluated UVs
 
 
-def _uv_node_group(uv_name: str):
-    """The node group that copies, corner by corner, the UV map ``uv_name`` of its Source object's
-    mesh onto the geometry it is given (Sample Index at each corner's index)."""
-    tree = bpy.data.node_groups.get(UV_MODIFIER)
-    if tree is None:
-        tree = bpy.data.node_groups.new(UV_MODIFIER, "GeometryNodeTree")
-        tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-        tree.interface.new_socket("Source", in_out="INPUT", socket_type="NodeSocketObject")
-        tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-        nodes, links = tree.nodes, tree.links
-        given, out = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
-        source, index = nodes.new("GeometryNodeObjectInfo"), nodes.new("GeometryNodeInputIndex")
-        named = nodes.new("GeometryNodeInputNamedAttribute")
-        named.name, named.data_type = "UV", "FLOAT_VECTOR"
-        sample = nodes.new("GeometryNodeSampleIndex")
-        sample.data_type, sample.domain = "FLOAT_VECTOR", "CORNER"
+def _sampling_group(name: str, stores, domain: str):
+    """The node group ``name`` (made once) that stores on the geometry it is given, for each
+    (attribute, data type, domain) of ``stores``, the attribute its Source object's mesh holds on
+    the ``domain`` element of the same index (Sample Index); its nodes are Read k and Store k."""
+    tree = bpy.data.node_groups.get(name)
+    if tree is not None:
+        return tree
+    tree = bpy.data.node_groups.new(name, "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Source", in_out="INPUT", socket_type="NodeSocketObject")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    nodes, links = tree.nodes, tree.links
+    given, out = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
+    source, index = nodes.new("GeometryNodeObjectInfo"), nodes.new("GeometryNodeInputIndex")
+    links.new(given.outputs[1], source.inputs["Object"])
+    geometry = given.outputs[0]
+    for k, (attribute, data_type, store_domain) in enumerate(stores):
+        named, sample = nodes.new("GeometryNodeInputNamedAttribute"), nodes.new("GeometryNodeSampleIndex")
         store = nodes.new("GeometryNodeStoreNamedAttribute")
-        store.name, store.data_type, store.domain = "Store", "FLOAT2", "CORNER"
-        links.new(given.outputs[1], source.inputs["Object"])
+        named.name, store.name = f"Read {k}", f"Store {k}"
+        named.data_type, sample.data_type, sample.domain = "FLOAT_VECTOR", "FLOAT_VECTOR", domain
+        store.data_type, store.domain = data_type, store_domain
+        named.inputs["Name"].default_value = store.inputs["Name"].default_value = attribute
         links.new(source.outputs["Geometry"], sample.inputs["Geometry"])
         links.new(named.outputs["Attribute"], sample.inputs["Value"])
         links.new(index.outputs["Index"], sample.inputs["Index"])
-        links.new(given.outputs[0], store.inputs["Geometry"])
+        links.new(geometry, store.inputs["Geometry"])
         links.new(sample.outputs["Value"], store.inputs["Value"])
-        links.new(store.outputs["Geometry"], out.inputs[0])
-    tree.nodes["UV"].inputs["Name"].default_value = uv_name
-    tree.nodes["Store"].inputs["Name"].default_value = uv_name
+        geometry = store.outputs["Geometry"]
+    links.new(geometry, out.inputs[0])
+    return tree
+
+
+def _uv_node_group(uv_name: str):
+    """The node group that copies, corner by corner, the UV map ``uv_name`` of its Source object's
+    mesh onto the geometry it is given."""
+    tree = _sampling_group(UV_MODIFIER, [(uv_name, "FLOAT2", "CORNER")], "CORNER")
+    tree.nodes["Read 0"].inputs["Name"].default_value = uv_name
+    tree.nodes["Store 0"].inputs["Name"].default_value = uv_name
     return tree
 
 
@@ -151,7 +163,7 @@ INSTANCE_MODIFIER = "Zenith Instance Lightmap"  # per geometry-nodes instance: s
 INSTANCE_VALUES = (INSTANCE_SCALE_KEY, INSTANCE_OFFSET_KEY, LIGHTMAPPED_KEY)
 
 
-def helper_source(ob, modifier: str = UV_MODIFIER):
+def _helper_source(ob, modifier: str = UV_MODIFIER):
     """The helper object the Zenith modifier ``modifier`` of ``ob`` reads, or None."""
     md = ob.modifiers.get(modifier) if hasattr(ob, "modifiers") else None
     if md is None or md.node_group is None:
@@ -159,16 +171,11 @@ def helper_source(ob, modifier: str = UV_MODIFIER):
     return md[md.node_group.interface.items_tree["Source"].identifier]
 
 
-def uv_source(ob):
-    """The helper object whose mesh holds ``ob``'s evaluated lightmap UVs, or None."""
-    return helper_source(ob, UV_MODIFIER)
-
-
 def _attach(ob, modifier: str, group, helper):
     """The Zenith modifier ``modifier`` (node group ``group``) last in ``ob``'s stack, reading
     ``helper``; returns (the modifier was there, the helper it read) for ``_detach``."""
     md = ob.modifiers.get(modifier)
-    before = (md is not None, helper_source(ob, modifier))
+    before = (md is not None, _helper_source(ob, modifier))
     if md is None:
         md = ob.modifiers.new(modifier, "NODES")
     md.node_group = group
@@ -180,7 +187,7 @@ def _attach(ob, modifier: str, group, helper):
 
 def _detach(ob, modifier: str, before=(False, None)) -> None:
     """Undo ``_attach``: the earlier helper back, or no modifier where there was none."""
-    helper = helper_source(ob, modifier)
+    helper = _helper_source(ob, modifier)
     md = ob.modifiers.get(modifier)
     existed, previous = before
     if not existed and md is not None:
@@ -214,32 +221,8 @@ def restore_evaluated_uvs(ob, before=(False, None)) -> None:
 def _instance_node_group():
     """The node group that stores, on each instance of its geometry, the INSTANCE_VALUES its
     Source object's mesh holds on the vertex of the instance's index."""
-    tree = bpy.data.node_groups.get(INSTANCE_MODIFIER)
-    if tree is not None:
-        return tree
-    tree = bpy.data.node_groups.new(INSTANCE_MODIFIER, "GeometryNodeTree")
-    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    tree.interface.new_socket("Source", in_out="INPUT", socket_type="NodeSocketObject")
-    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-    nodes, links = tree.nodes, tree.links
-    given, out = nodes.new("NodeGroupInput"), nodes.new("NodeGroupOutput")
-    source, index = nodes.new("GeometryNodeObjectInfo"), nodes.new("GeometryNodeInputIndex")
-    links.new(given.outputs[1], source.inputs["Object"])
-    geometry = given.outputs[0]
-    for name in INSTANCE_VALUES:
-        named, sample = nodes.new("GeometryNodeInputNamedAttribute"), nodes.new("GeometryNodeSampleIndex")
-        store = nodes.new("GeometryNodeStoreNamedAttribute")
-        named.data_type, sample.data_type, sample.domain = "FLOAT_VECTOR", "FLOAT_VECTOR", "POINT"
-        store.data_type, store.domain = "FLOAT_VECTOR", "INSTANCE"
-        named.inputs["Name"].default_value = store.inputs["Name"].default_value = name
-        links.new(source.outputs["Geometry"], sample.inputs["Geometry"])
-        links.new(named.outputs["Attribute"], sample.inputs["Value"])
-        links.new(index.outputs["Index"], sample.inputs["Index"])
-        links.new(geometry, store.inputs["Geometry"])
-        links.new(sample.outputs["Value"], store.inputs["Value"])
-        geometry = store.outputs["Geometry"]
-    links.new(geometry, out.inputs[0])
-    return tree
+    return _sampling_group(INSTANCE_MODIFIER, [(name, "FLOAT_VECTOR", "INSTANCE") for name in INSTANCE_VALUES],
+                           "POINT")
 
 
 def write_instance_values(ob, values: dict):
@@ -267,8 +250,9 @@ def restore_instance_values(ob, before=(False, None)) -> None:
     _detach(ob, INSTANCE_MODIFIER, before)
 
 
-def forget_evaluated_uvs(previous) -> None:
-    """After a bake has succeeded: the helper it replaced goes."""
+def forget_helper(previous) -> None:
+    """After a bake has succeeded: a helper mesh it replaced (write_evaluated_uvs'
+    or write_instance_values') goes."""
     _remove_helper(previous)
 
 

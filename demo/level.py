@@ -130,22 +130,27 @@ def main():
     p.add_argument("--preset", default="preview")
     p.add_argument("--bounces", type=int, default=2)
     args = p.parse_args()
+    load_zenith()
+    build(args.scale)
+    bake_and_render(args.out, "level", "", args.preset, args.bounces)
+
+
+def bake_and_render(out, name, prefix, preset, bounces):
+    """The built scene saved as ``out``/``name``.blend, baked from the command line (its lightmaps
+    and report named with ``prefix``) and rendered to ``out``/``name``.png."""
     import bpy
 
-    load_zenith()
     from zenith.addon import cli
 
-    os.makedirs(args.out, exist_ok=True)
-    build(args.scale)
-    blend = os.path.join(args.out, "level.blend")
-    bpy.ops.wm.save_as_mainfile(filepath=blend)
-    code = cli.main(["bake", "--preset", args.preset, "--bounces", str(args.bounces),
-                     "--output", os.path.join(args.out, "lightmaps"),
-                     "--report", os.path.join(args.out, "report.json"), "--save"])
+    os.makedirs(out, exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=os.path.join(out, f"{name}.blend"))
+    code = cli.main(["bake", "--preset", preset, "--bounces", str(bounces),
+                     "--output", os.path.join(out, f"{prefix}lightmaps"),
+                     "--report", os.path.join(out, f"{prefix}report.json"), "--save"])
     if code:
         sys.exit(code)
-    render(os.path.join(args.out, "level.png"))
-    print(f"demo: wrote {os.path.join(args.out, 'level.png')}")
+    render(os.path.join(out, f"{name}.png"))
+    print(f"demo: wrote {os.path.join(out, name + '.png')}")
 
 
 if __name__ == "__main__":

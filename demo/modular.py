@@ -122,22 +122,9 @@ def main():
     p.add_argument("--preset", default="preview")
     p.add_argument("--bounces", type=int, default=2)
     args = p.parse_args()
-    import bpy
-
     level.load_zenith()
-    from zenith.addon import cli
-
-    os.makedirs(args.out, exist_ok=True)
     build()
-    blend = os.path.join(args.out, "modular.blend")
-    bpy.ops.wm.save_as_mainfile(filepath=blend)
-    code = cli.main(["bake", "--preset", args.preset, "--bounces", str(args.bounces),
-                     "--output", os.path.join(args.out, "modular_lightmaps"),
-                     "--report", os.path.join(args.out, "modular_report.json"), "--save"])
-    if code:
-        sys.exit(code)
-    level.render(os.path.join(args.out, "modular.png"))
-    print(f"demo: wrote {os.path.join(args.out, 'modular.png')}")
+    level.bake_and_render(args.out, "modular", "modular_", args.preset, args.bounces)
 
 
 if __name__ == "__main__":
