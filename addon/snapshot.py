@@ -8,6 +8,7 @@ from typing import NamedTuple
 import bpy
 import numpy as np
 
+from ..kernels.principled import SpecularLayer, layer_ior
 from ..kernels.scene import BakeError, LightSnapshot, MeshSnapshot
 
 # A transform whose 3x3 determinant is at most this has no usable inverse (a scale of 0): its
@@ -149,12 +150,35 @@ def loop_uv(mesh, name, loops):
     return uv[loops]
 
 
+NO_LAYER = (-1.0, 1.5)
+UNMODELLED = ("Metallic", "Transmission Weight", "Coat Weight", "Sheen Weight")
+
+
+def specular_layer(node) -> tuple[float, float]:
+    """(roughness, IOR) of a Principled BSDF's dielectric specular layer where Zenith models it
+    (kernels.principled): Roughness, IOR and Specular IOR Level constant, and no Metallic,
+    Transmission, Coat or Sheen; else NO_LAYER."""
+    inputs = node.inputs
+    needed = ("Roughness", "IOR", "Specular IOR Level")
+    if any(name not in inputs or inputs[name].links for name in needed):
+        return NO_LAYER
+    if any(name in inputs and (inputs[name].links or inputs[name].default_value > 0) for name in UNMODELLED):
+        return NO_LAYER
+    if inputs["Specular IOR Level"].default_value <= 0:
+        return NO_LAYER
+    return (float(inputs["Roughness"].default_value),
+            layer_ior(inputs["IOR"].default_value, inputs["Specular IOR Level"].default_value))
+
+
 def material_colors(ob, material_index):
     """Per-triangle albedo (T, 3) and emitted radiance (T, 3) from each slot's Principled BSDF
-    or Emission node (constant inputs; texture-driven albedo is read as its default)."""
+    or Emission node (constant inputs; texture-driven albedo is read as its default), and the
+    specular layer (T, 2) (``specular_layer``), or None where no slot has one.  Under a layer
+    the albedo is the colour bakes' from the normal: Base Color x (1 - E(1)) + E(1)."""
     count = max(len(ob.material_slots), 1)
     albedo = np.full((count, 3), 0.8, np.float32)
     emission = np.zeros((count, 3), np.float32)
+    layer = np.tile(np.array(NO_LAYER, np.float32), (count, 1))
     for i, slot in enumerate(ob.material_slots):
         mat = slot.material
         if mat is None:
@@ -167,13 +191,17 @@ def material_colors(ob, material_index):
                 albedo[i] = node.inputs["Base Color"].default_value[:3]
                 strength = node.inputs["Emission Strength"].default_value
                 emission[i] = np.array(node.inputs["Emission Color"].default_value[:3]) * strength
+                layer[i] = specular_layer(node)
+                if layer[i, 0] >= 0:  # what Cycles' Diffuse and Glossy Color bakes see from the normal
+                    e1 = SpecularLayer(*layer[i]).albedo(1.0)
+                    albedo[i] = albedo[i] * (1.0 - e1) + e1
                 break
             if node.bl_idname == "ShaderNodeEmission" and any(
                     l.to_node.bl_idname == "ShaderNodeOutputMaterial" for o in node.outputs for l in o.links):
                 emission[i] = np.array(node.inputs["Color"].default_value[:3]) * node.inputs["Strength"].default_value
                 albedo[i] = 0
     index = np.clip(material_index, 0, count - 1)
-    return albedo[index], emission[index]
+    return albedo[index], emission[index], (layer[index] if np.any(layer[:, 0] >= 0) else None)
 
 
 def _principled_materials(objects):
@@ -192,11 +220,12 @@ def _principled_materials(objects):
 
 def glossy_layers(objects) -> list[str]:
     """Names of the Principled BSDF materials of ``objects`` that reflect part of their light
-    by a specular layer (Specular IOR Level, Metallic, Transmission or Coat above 0), which
-    Zenith's socket values leave out (their Base Color bounces all the light diffusely)."""
+    by a layer Zenith's bounces do not model (``specular_layer``): Metallic, Transmission or Coat
+    above 0, or a specular layer whose Roughness, IOR or level is driven by nodes."""
     return [mat.name for mat, node in _principled_materials(objects)
-            if any(name in node.inputs and node.inputs[name].default_value > 0 for name in
-                   ("Specular IOR Level", "Metallic", "Transmission Weight", "Coat Weight"))]
+            if specular_layer(node) == NO_LAYER and any(
+                name in node.inputs and node.inputs[name].default_value > 0 for name in
+                ("Specular IOR Level", "Metallic", "Transmission Weight", "Coat Weight"))]
 
 
 def transmissive(objects) -> list[str]:
@@ -220,14 +249,14 @@ def evaluated_mesh(ob, depsgraph, uv_name, bake: bool) -> MeshSnapshot:
     mesh = ob_eval.to_mesh()
     try:
         world, local, verts, loops, material, normals = mesh_arrays(mesh, ob_eval.matrix_world)
-        albedo, emission = material_colors(ob, material)
+        albedo, emission, specular = material_colors(ob, material)
         uv = loop_uv(mesh, uv_name, loops) if bake else None
     finally:
         ob_eval.to_mesh_clear()
     uv, page = _on_page(uv_of_object(ob, uv) if uv is not None else None)
     return MeshSnapshot(ob.name, world, verts, normals, albedo, emission, local_positions=local,
                         lightmap_uv=uv, page=page, bake=bake, casts_shadows=True,
-                        resolution_scale=ob.zenith.resolution_scale)
+                        resolution_scale=ob.zenith.resolution_scale, specular=specular)
 
 
 def uv_transform(ob, scale_key=None, offset_key=None) -> tuple[np.ndarray, np.ndarray]:
@@ -255,19 +284,20 @@ def _local_arrays(ob):
         if mesh is None or len(mesh.polygons) == 0:
             return None
         _, local, verts, loops, material, normals = mesh_arrays(mesh, np.eye(4))
-        albedo, emission = material_colors(ob, material)
+        colors = material_colors(ob, material)
     finally:
         ob.to_mesh_clear()
-    return local, verts, normals, albedo, emission
+    return (local, verts, normals) + colors
 
 
 def _placed(name, arrays, matrix) -> MeshSnapshot:
-    local, verts, normals, albedo, emission = arrays
+    local, verts, normals, albedo, emission, specular = arrays
     m = np.asarray(matrix, np.float64)
     n = normals.reshape(-1, 3).astype(np.float64) @ _normal_matrix(m).T
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
     return MeshSnapshot(name, local @ m[:3, :3].T + m[:3, 3], verts, n.reshape(normals.shape).astype(np.float32),
-                        albedo, emission, local_positions=local, bake=False, casts_shadows=True)
+                        albedo, emission, local_positions=local, bake=False, casts_shadows=True,
+                        specular=specular)
 
 
 NOT_NESTED = 2 ** 31 - 1  # a DupliObject's unused persistent_id levels
@@ -395,7 +425,7 @@ def instance_mesh(placed: Piece, transform, depsgraph, uv_name) -> MeshSnapshot:
     mesh = ob_eval.to_mesh()
     try:
         world, local, verts, loops, material, normals = mesh_arrays(mesh, matrix)
-        albedo, emission = material_colors(ob_eval, material)
+        albedo, emission, specular = material_colors(ob_eval, material)
         uv = loop_uv(mesh, uv_name, loops)
     finally:
         ob_eval.to_mesh_clear()
@@ -404,7 +434,7 @@ def instance_mesh(placed: Piece, transform, depsgraph, uv_name) -> MeshSnapshot:
     uv, page = _on_page(uv)
     return MeshSnapshot(placed.name, world, verts, normals, albedo, emission,
                         local_positions=local, lightmap_uv=uv, page=page, bake=True, casts_shadows=True,
-                        resolution_scale=piece.zenith.resolution_scale)
+                        resolution_scale=piece.zenith.resolution_scale, specular=specular)
 
 
 def instanced_surfaces(depsgraph, lightmapped=frozenset()):

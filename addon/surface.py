@@ -14,6 +14,7 @@ import bpy
 import numpy as np
 
 from ..kernels.scene import BakeError
+from .snapshot import NO_LAYER, specular_layer
 from ..kernels.texels import rasterize, rasterize_centres
 
 COLOR_SAMPLES = 4  # Cycles samples per texel of a colour bake: anti-aliasing of the texture only
@@ -37,8 +38,8 @@ def _surface_node(material):
 
 def _plain(material, albedo: bool) -> bool:
     """True where the material's surface is one Principled, Diffuse or Emission node whose
-    socket values are its colours: constant inputs, and (for ``albedo``) no specular layer.
-    With ``albedo`` False only the emission counts (a bake of direct light only)."""
+    socket values are its colours: constant inputs, and (for ``albedo``) no specular layer but
+    one Zenith models from its sockets (snapshot.specular_layer).  With ``albedo`` False only the emission counts (a bake of direct light only)."""
     node = _surface_node(material)
     if node is None:
         return True
@@ -46,8 +47,8 @@ def _plain(material, albedo: bool) -> bool:
     if node.bl_idname == "ShaderNodeBsdfPrincipled":
         if inputs["Emission Color"].links or inputs["Emission Strength"].links:
             return False
-        layered = any(name in inputs and (inputs[name].links or inputs[name].default_value > 0)
-                      for name in SPECULAR_INPUTS)
+        layered = specular_layer(node) == NO_LAYER and any(
+            name in inputs and (inputs[name].links or inputs[name].default_value > 0) for name in SPECULAR_INPUTS)
         return not albedo or not (inputs["Base Color"].links or layered)
     if node.bl_idname == "ShaderNodeBsdfDiffuse":
         return not albedo or not inputs["Color"].links

@@ -151,8 +151,9 @@ class GatherResult:
 @dataclass
 class GatherHits:
     """Where the gather rays of K centres, ``rays`` each, met the scene: ray (H,) index into
-    the K x rays rays, hits (H, 3), normals (H, 3) facing the ray's origin, prim (H,);
-    distance (K,) harmonic mean hit distance (inf where every ray missed); traced rays."""
+    the K x rays rays, hits (H, 3), normals (H, 3) facing the ray's origin, prim (H,), mu (H,)
+    the cosine between each hit's normal and the way back to the ray's origin; distance (K,)
+    harmonic mean hit distance (inf where every ray missed); traced rays."""
 
     count: int
     rays: int
@@ -160,25 +161,26 @@ class GatherHits:
     hits: np.ndarray
     normals: np.ndarray
     prim: np.ndarray
+    mu: np.ndarray
     distance: np.ndarray
     traced: int
 
     def _chunks(self):
-        """The hits a chunk of RAYS_PER_CHUNK at a time: (slice, hits, normals, prim)."""
+        """The hits a chunk of RAYS_PER_CHUNK at a time: (slice, hits, normals, prim, mu)."""
         for start in range(0, len(self.ray), RAYS_PER_CHUNK):
             sl = slice(start, start + RAYS_PER_CHUNK)
-            yield sl, self.hits[sl], self.normals[sl], self.prim[sl]
+            yield sl, self.hits[sl], self.normals[sl], self.prim[sl], self.mu[sl]
 
     def radiance(self, radiance_at) -> np.ndarray:
         """radiance_at at the hits, (H, 3), a chunk of RAYS_PER_CHUNK hits at a time."""
         out = np.zeros((len(self.ray), 3))
-        for sl, y, ny, prim in self._chunks():
-            out[sl] = radiance_at(y, ny, prim)
+        for sl, y, ny, prim, mu in self._chunks():
+            out[sl] = radiance_at(y, ny, prim, mu)
         return out
 
     def readers(self, earlier_at) -> list:
         """earlier_at's readers of the hits, a chunk of RAYS_PER_CHUNK hits each (``read``)."""
-        return [earlier_at(y, ny, prim) for _, y, ny, prim in self._chunks()]
+        return [earlier_at(y, ny, prim, mu) for _, y, ny, prim, mu in self._chunks()]
 
     @staticmethod
     def read(readers) -> np.ndarray:
@@ -233,20 +235,22 @@ def trace_gather(tracer, points, normals, geometric_normals, rays: int, rng) -> 
         t, prim = t[hit].astype(np.float64), prim[hit]
         y = origin[hit].astype(np.float64) + d.astype(np.float64) * t[:, None]
         ny = np.take(tracer.face_normals, prim, axis=0).astype(np.float64)
-        ny *= np.where(np.einsum("ij,ij->i", ny, d, optimize=True) > 0, -1.0, 1.0)[:, None]
-        parts[j] = (ray_index + sl.start * rays, y, ny, prim, len(up))
+        along = np.einsum("ij,ij->i", ny, d, optimize=True)
+        ny *= np.where(along > 0, -1.0, 1.0)[:, None]
+        parts[j] = (ray_index + sl.start * rays, y, ny, prim, np.abs(along), len(up))
         inv_distance[sl] = np.bincount(owner, 1.0 / np.maximum(t, TINY), minlength=m)
         hits[sl] = np.bincount(owner, minlength=m)
 
     run_chunks(work, len(starts), getattr(tracer, "threads", 1))
     with np.errstate(divide="ignore"):
         distance = np.where(hits > 0, hits / np.maximum(inv_distance, TINY), np.inf)
-    traced = int(sum(part[4] for part in parts))
+    traced = int(sum(part[5] for part in parts))
     if parts:
-        ray, y, ny, prim = (np.concatenate(a) for a in list(zip(*parts))[:4])
+        ray, y, ny, prim, mu = (np.concatenate(a) for a in list(zip(*parts))[:5])
     else:
-        ray, y, ny, prim = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64)
-    return GatherHits(k, rays, ray, y, ny, prim, distance, traced)
+        ray, y, ny, prim, mu = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64),
+                                np.zeros(0))
+    return GatherHits(k, rays, ray, y, ny, prim, mu, distance, traced)
 
 
 def final_gather(tracer, points, normals, geometric_normals, rays: int, radiance_at, rng) -> GatherResult:
@@ -254,7 +258,8 @@ def final_gather(tracer, points, normals, geometric_normals, rays: int, radiance
 
     E / pi = mean over rays of the radiance L arriving along each ray, because with
     pdf cos / pi, E = integral of L cos = pi E[L].  radiance_at(hits (H, 3), hit normals
-    (H, 3) facing the ray's origin, triangles (H,)) -> (H, 3) W/(m^2 sr).
+    (H, 3) facing the ray's origin, triangles (H,), cosines (H,) of the way back at the hits)
+    -> (H, 3) W/(m^2 sr).
     Directions are stratified: an R2 sequence, rotated per point.  Rays below the
     geometric surface (shading normals that tilt past it) gather nothing.
     """
@@ -496,8 +501,9 @@ class GatherScene:
 
 @dataclass
 class ArrivingLight:
-    """The light gather rays bring back.  radiance_at(y, ny, prim) -> (H, 3): the radiance
-    leaving hits y (H, 3) with normals ny on triangles prim towards the ray's origin.
+    """The light gather rays bring back.  radiance_at(y, ny, prim, mu) -> (H, 3): the
+    radiance leaving hits y (H, 3) with normals ny on triangles prim towards the ray's origin,
+    which lies at cosine mu (H,) from ny.
     earlier_at: None, or a callable of the same arguments returning a reader, a callable
     () -> (H, 3) of the radiance as it is now, added to radiance_at's.  passes: how many times
     level 0 is first evaluated on its own, each time handing its texel values (N, 3) to

@@ -87,7 +87,7 @@ def _unit(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 def indirect_light(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle,
                    settings_dict, rng, progress=None, cancelled=None, sky=None, lightmap_lookup=None,
-                   albedo_lookup=None):
+                   albedo_lookup=None, layers=None):
     """Indirect E / pi at texels, (N, 3) float32, and stats.
 
     points: (N, 3) world, metres.  normals: (N, 3) unit shading normals.
@@ -110,12 +110,14 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     albedo_lookup: None, or a LightmapLookup of the baked surfaces' albedo per texel (its
     reads give pi x albedo): gather hits on them reflect with the albedo at the hit (a
     textured floor bounces its texture's light), others with their triangle's.
+    layers: None, or the triangles' specular layers (kernels.principled.Layers): the albedo of a
+    hit on one is the light it sends back towards the gather's origin, not its normal view's.
     Returns None if ``cancelled()`` turns true.  stats["phase_seconds"] uses the 2009 talk's
     phase names; stats also counts photons, cut nodes, clusters and rays.
     """
     s = resolve_settings(settings_dict)
     scene = IndirectScene(tracer, points, normals, geometric_normals, lights, emitters, albedo_per_triangle, sky,
-                          lightmap_lookup, albedo_lookup)
+                          lightmap_lookup, albedo_lookup, layers)
     n, bounces = len(scene.points), int(s["bounces"])
     stats = new_stats(s, n)
     result = np.zeros((n, 3), np.float32)
@@ -177,7 +179,7 @@ class IndirectScene:
     tracer, the texels' points (N, 3) float64, unit shading normals and unit geometric normals
     turned to their side (zero normals fall back to the geometric normal, then to +Z), the
     lights with power, the emitters, albedo (T, 3) float64 in [0, 1] per ray-scene triangle,
-    the sky photon source and the lightmap and albedo lookups."""
+    the sky photon source, the lightmap and albedo lookups and the specular layers."""
 
     tracer: object
     points: np.ndarray
@@ -189,6 +191,7 @@ class IndirectScene:
     sky: object = None
     lightmap_lookup: object = None
     albedo_lookup: object = None
+    layers: object = None
 
     def __post_init__(self):
         self.points = np.asarray(self.points, np.float64).reshape(-1, 3)
@@ -201,6 +204,11 @@ class IndirectScene:
             raise BakeError(f"albedo has {len(albedo)} triangles, the ray scene {len(self.tracer.triangles)}")
         self.albedo = albedo
         self.lights = [l for l in self.lights if np.max(l.power) > 0]
+
+    @property
+    def photon_albedo(self) -> np.ndarray:
+        """(T, 3) the albedo photons bounce with: averaged over the directions they leave in."""
+        return self.albedo if self.layers is None else self.layers.averaged(self.albedo)
 
     @property
     def has_emitters(self) -> bool:
@@ -272,7 +280,7 @@ def trace_bounce_photons(scene: IndirectScene, plan: BouncePlan, s: dict, rng, s
         store_from[emission.source == len(emission.sources) - 1] = plan.emitter_first
     if plan.sky_emit:
         store_from[emission.source == next(i for i, x in enumerate(emission.sources) if x is sky)] = 1
-    photon_map = photons.trace_photons(tracer, emission.origins, emission.directions, emission.flux, scene.albedo,
+    photon_map = photons.trace_photons(tracer, emission.origins, emission.directions, emission.flux, scene.photon_albedo,
                                        int(s["bounces"]) - 1, rng, store_from=store_from)
     stats["phase_seconds"]["photon tracing"] += time.perf_counter() - clock
     stats["photons emitted"] = int(len(emission.origins))
@@ -343,12 +351,15 @@ class GatherHits:
             hits.lightmap = lookup(at_texels)
         return hits
 
-    def albedo_at(self, y, ny, prim):
-        """(H, 3) albedo at gather hits: the texels' where the hit reads them, else its triangle's."""
+    def albedo_at(self, y, ny, prim, mu):
+        """(H, 3) albedo at gather hits towards their origins (at cosines ``mu``): the texels'
+        where the hit reads them, else its triangle's, its specular layer's share taken out."""
         value = np.take(self.scene.albedo, prim, axis=0)
         if self.scene.albedo_lookup is not None and len(y):
             texel, ok = self.scene.albedo_lookup.read(y, ny, prim, tested=(False,))[0]
             value[ok] = np.clip(texel[ok] / np.pi, 0.0, 1.0)
+        if self.scene.layers is not None:
+            value = self.scene.layers.towards(value, prim, mu)
         return value
 
     def on_pass(self, value):
@@ -356,11 +367,11 @@ class GatherHits:
         self.plan.earlier = self.scene.lightmap_lookup(value.astype(np.float32), direct=False)
         self.stats["lightmap passes"] += 1
 
-    def earlier_at(self, y, ny, prim):
+    def earlier_at(self, y, ny, prim, mu):
         """A reader of the radiance that gather hits reflect of the bounces an earlier pass put
         in the texels (the texels' values are read untested: that light is smooth)."""
         taps = self.plan.earlier.taps(y, ny, prim)
-        reflect = self.albedo_at(y, ny, prim) / np.pi
+        reflect = self.albedo_at(y, ny, prim, mu) / np.pi
 
         def read():
             value, ok = self.plan.earlier.read_taps(taps, tested=(False,))[0]
@@ -369,7 +380,7 @@ class GatherHits:
 
         return read
 
-    def radiance_at(self, y, ny, prim):
+    def radiance_at(self, y, ny, prim, mu):
         """Radiance leaving gather hits towards the gather origin: albedo / pi x E(y)."""
         start = time.perf_counter()
         # Black surfaces (a lamp's own mesh) reflect nothing: no lookup, no shadow rays.
@@ -378,13 +389,13 @@ class GatherHits:
         everything = bool(live.all())
         if not everything:
             live = np.flatnonzero(live)
-            y, ny, prim = y[live], ny[live], prim[live]
+            y, ny, prim, mu = y[live], ny[live], prim[live], mu[live]
         e = np.zeros((len(y), 3))
         fields = self.lightmap.read(y, ny, prim) if self.lightmap is not None else []
         self.add_cut(e, fields, y, ny, start)
         self.add_direct(e, fields, y, ny)
         self.inside_seconds += time.perf_counter() - start
-        e *= self.albedo_at(y, ny, prim) / np.pi
+        e *= self.albedo_at(y, ny, prim, mu) / np.pi
         if everything:
             return e
         out = np.zeros((hits, 3))

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import atlas, direct, indirect, post, shadowmap, skylight, texels
+from . import atlas, direct, indirect, post, principled, shadowmap, skylight, texels
 from .numerics import TINY
 from .process import peak_memory_mb
 from .raytrace import Tracer, run_chunks
@@ -354,6 +354,15 @@ def texel_values(pages_texels, pages) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def specular_layers(scene) -> np.ndarray | None:
+    """(T, 2) the ray scene's triangles' specular layers (MeshSnapshot.specular), or None."""
+    if all(m.specular is None for m in scene.casters):
+        return None
+    none = np.array([-1.0, 1.5], np.float32)
+    return np.concatenate([(np.broadcast_to(none, (len(m.triangles), 2)) if m.specular is None else m.specular)
+                           [scene.usable[id(m)]] for m in scene.casters])
+
+
 def albedo_lookup(albedo_pages, pages_texels, lookup):
     """A LightmapLookup of the texels' albedo (pages_texels' order), or None without pages; its
     reads give pi x albedo, as they give E from E / pi.  lookup: the bake's lightmap lookup
@@ -611,7 +620,8 @@ def indirect_pass(run: BakeRun, scene: BakeScene, found: BakeTexels, lit: Direct
                                        bounce_source=settings.bounce_source), run.rng,
                                   progress=run.phases.report, cancelled=run.cancelled, sky=sky_photons,
                                   lightmap_lookup=lookup,
-                                  albedo_lookup=albedo_lookup(albedo_pages, found.pages, lookup))
+                                  albedo_lookup=albedo_lookup(albedo_pages, found.pages, lookup),
+                                  layers=principled.Layers.of(specular_layers(scene)))
     if out is None:
         raise Cancelled()
     return out

@@ -29,6 +29,8 @@ class MeshSnapshot:
     albedo: (T, 3) float32 diffuse base colour per triangle (linear).
     emission: (T, 3) float32 emitted radiance per triangle, W/(m^2 sr) (colour x strength).
     lightmap_uv: (T, 3, 2) float32 lightmap UVs per corner in [0, 1] of ``page``, or None.
+    specular: (T, 2) float32 (roughness, IOR) of each triangle's Principled specular layer,
+    roughness < 0 where it has none Zenith models (kernels.principled), or None: none at all.
     shared_layout: (block, instance, member) where meshes share one lightmap unwrap: every
     instance of a block (an object of a shared mesh, a collection instance) holds the same
     members (its pieces) and gets its own region, the block's unwrap scaled and moved there.
@@ -47,6 +49,7 @@ class MeshSnapshot:
     casts_shadows: bool = True
     resolution_scale: float = 1.0
     shared_layout: tuple[str, str, str] | None = None
+    specular: np.ndarray | None = None
 
     def content_key(self, *extra) -> str:
         """Hash of the mesh's object-space shape, so re-bakes reuse unwraps."""

@@ -63,6 +63,16 @@ def small_room():
     return [floor, back, side, b1, b2]
 
 
+def closed_room(material, thickness=0.05):
+    """A 4 x 4 x 3 m room of six slabs and a block on its floor, all of ``material``."""
+    t = thickness
+    parts = [((4, 4, t), (0, 0, -t / 2)), ((4, 4, t), (0, 0, 3 + t / 2)),
+             ((t, 4, 3), (-2 - t / 2, 0, 1.5)), ((t, 4, 3), (2 + t / 2, 0, 1.5)),
+             ((4, t, 3), (0, -2 - t / 2, 1.5)), ((4, t, 3), (0, 2 + t / 2, 1.5))]
+    objects = [box(f"Slab {i}", size, at, material=material) for i, (size, at) in enumerate(parts)]
+    return objects + [box("Block", (0.8, 0.8, 1.0), (0.6, -0.4, 0.5), material=material)]
+
+
 def add_light(kind):
     """One light of each Blender type (and an emissive quad), placed to light the small room."""
     if kind == "EMISSIVE":
@@ -116,7 +126,8 @@ def cycles_diffuse_bake(objects, uv_name, width, height, samples=64, direct_only
                         bounces=4, glossy_bounces=0):
     """Cycles' Diffuse bake (Color off) of ``objects`` on UV map ``uv_name``: (H, W, 4) float32.
 
-    bake_type "EMIT" bakes the emitted radiance instead.  glossy_bounces: 0 leaves out light
+    bake_type "EMIT" bakes the emitted radiance instead, "GLOSSY_COLOR" the glossy colour (Cycles'
+    Glossy bake with Color alone: the specular layer's albedo seen from the normal).  glossy_bounces: 0 leaves out light
     that reaches a texel by way of a glossy reflection elsewhere."""
     scene = bpy.context.scene
     scene.render.engine = "CYCLES"
@@ -144,6 +155,8 @@ def cycles_diffuse_bake(objects, uv_name, width, height, samples=64, direct_only
     passes = {"DIRECT"} if direct_only else {"DIRECT", "INDIRECT"}
     if bake_type == "DIFFUSE":
         bpy.ops.object.bake(type="DIFFUSE", pass_filter=passes, uv_layer=uv_name, margin=0, use_clear=True)
+    elif bake_type == "GLOSSY_COLOR":
+        bpy.ops.object.bake(type="GLOSSY", pass_filter={"COLOR"}, uv_layer=uv_name, margin=0, use_clear=True)
     else:
         bpy.ops.object.bake(type=bake_type, uv_layer=uv_name, margin=0, use_clear=True)
     pixels = np.empty(width * height * 4, np.float32)

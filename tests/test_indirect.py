@@ -429,7 +429,7 @@ def test_interpolation_never_crosses_a_wall():
     points, normals, _ = surface_points(v, f[floor], 40, rng, inside=None)
     normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
 
-    def radiance_at(y, ny, prim):
+    def radiance_at(y, ny, prim, mu):
         return np.where(y[:, :1] < 2.01, 1.0, 0.0) * np.ones((1, 3))
 
     value, stats = gather.irradiance_cache(gather.GatherScene(tracer, points, normals, normals),
@@ -458,7 +458,7 @@ def test_plane_fit_removes_much_of_the_blend_bias_beside_a_glowing_wall(monkeypa
     le = 3.0
     expected = le * direct.projected_solid_angle(points, normals, wall[None])[:, 0] / np.pi
 
-    def radiance_at(y, ny, prim):
+    def radiance_at(y, ny, prim, mu):
         return np.where(prim[:, None] < 2, le, 0.0) * np.ones((1, 3))
 
     def error():

@@ -6,7 +6,7 @@ import bpy
 import numpy as np
 import pytest
 
-from scenes import add_light, cycles_diffuse_bake, object_texels, small_room
+from scenes import add_light, closed_room, cycles_diffuse_bake, object_texels, small_room
 
 
 @pytest.mark.cycles
@@ -35,6 +35,50 @@ def test_indirect_light_matches_cycles_direct_plus_indirect(zenith, empty_scene,
     assert abs(ratio - 1) < 0.05
     # Measured over all 3,906 texels inside triangles: 0.043 (1 bounce), 0.054 (3 bounces).
     assert rel < 0.08
+
+
+# Zenith production / Cycles' Diffuse bake (512 samples, 3 bounces, glossy bounces on) over all
+# texels, measured: (mean ratio, relative RMSE); without the layer model the means were 1.0154
+# (open) and 1.0300 (closed).
+DEFAULT_ROOMS = {"open": (1.0006, 0.0513), "closed": (1.0030, 0.0681)}
+
+
+@pytest.mark.cycles
+@pytest.mark.parametrize("room", sorted(DEFAULT_ROOMS))
+def test_a_room_of_blender_s_default_material_matches_cycles_within_one_percent(zenith, empty_scene, tmp_path, room):
+    """Blender's default Principled BSDF (Specular IOR Level 0.5, Roughness 0.5) reflects less
+    light obliquely than its colour bake says (its diffuse base is weighted by 1 - E(mu_o)): in
+    the tests' open room (an area light) and a closed room (a point light inside, every bounce
+    on the default material) the lightmap's mean is Cycles' within 1%, and no warning about
+    the material is given."""
+    from bl_ext.user_default.zenith.addon import exr
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    material = bpy.data.materials.new("Default")
+    material.use_nodes = True
+    if room == "open":
+        objects = small_room()
+        for ob in objects:
+            ob.material_slots[0].material = material
+        add_light("AREA_SQUARE")
+    else:
+        objects = closed_room(material)
+        lamp = add_light("POINT")
+        lamp.location = (-0.8, 0.7, 2.2)
+    empty_scene.zenith.texel_density = 8.0
+    report = BakeJob(bpy.context, "production", str(tmp_path), bounces=3).run_blocking()
+    assert not any("Default" in w for w in report.get("warnings", [])), report.get("warnings")
+    ours = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))[..., :3]
+    height, width = ours.shape[:2]
+    empty_scene.zenith.show_baked = False
+    theirs = cycles_diffuse_bake(objects, "Lightmap", width, height, samples=512, direct_only=False,
+                                 bounces=3, glossy_bounces=3)[..., :3]
+    mask = object_texels(objects, "Lightmap", width, height)
+    a, b = ours[mask], theirs[mask]
+    ratio, rel = a.mean() / b.mean(), np.sqrt(np.mean((a - b) ** 2)) / b.mean()
+    print(f"{room} room of the default material: mean ratio {ratio:.4f}, relative RMSE {rel:.4f}")
+    assert abs(ratio - 1) < 0.01
+    assert rel < 1.5 * DEFAULT_ROOMS[room][1]
 
 
 def checker_material(name, dark, light, squares):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import view
-from scenes import add_light, box, diffuse_material, plane, small_room
+from scenes import add_light, box, closed_room, diffuse_material, plane, small_room
 
 ROOM_VIEWS = [((4, -5, 3.5), (0, 0, 0.7)), ((-1, -5, 1.6), (0, 1, 0.6)), ((2.8, 1.6, 4), (-1, -0.5, 0))]
 RESOLUTION = (96, 72)
@@ -98,6 +98,45 @@ def sealed_room(thickness):
 
 SEALED_VIEWS = [((1.5, -1.5, 1.2), (-2, 2, 0.3)), ((-1.5, 1.5, 2.0), (2, -2, 3)), ((0, 0, 1.5), (2, 0.5, 1.5)),
                 ((0, 0, 2.5), (-0.5, -0.5, 0))]
+
+
+INSIDE_VIEWS = [((1.7, -1.7, 2.6), (-0.6, 0.6, 0.6)), ((-1.7, -1.8, 1.4), (0.6, 1.2, 1.0)),
+                ((1.6, 1.7, 1.2), (-1.0, -1.0, 0.6))]
+# Zenith vs Cycles' lightmap, all covered pixels of the three views and those more than 2 px from
+# an edge.  Near edges the two differ by lines at the block's foot, where Cycles bakes the texels
+# under the block black and filtering bleeds them out, and at the room's inside corners, a pixel
+# darker in Zenith's.
+DEFAULT_ROOM_MEASURED = (0.0217, 0.0112)
+
+
+@pytest.mark.cycles
+def test_a_closed_room_of_the_default_material_looks_as_cycles_lightmap_does(zenith, empty_scene, tmp_path):
+    """The closed 4 x 4 x 3 m room of Blender's default Principled BSDF, a point light inside,
+    3 bounces: seen from three cameras inside, Zenith's production lightmap renders within 0.02
+    of Cycles' 1024-sample lightmap on the same UVs (both through the same materials) away from
+    edges, and within 1.5x the measured figure over all covered pixels."""
+    from bl_ext.user_default.zenith.addon.bake import BakeJob
+
+    material = bpy.data.materials.new("Default")
+    material.use_nodes = True
+    objects = closed_room(material)
+    add_light("POINT").location = (-0.8, 0.7, 2.2)
+    empty_scene.zenith.texel_density = 8.0
+    report = BakeJob(bpy.context, "production", str(tmp_path), bounces=3).run_blocking()
+    width, height = report["pages"][0]
+    cameras = view.add_cameras(INSIDE_VIEWS)
+    view.show_only(objects)
+    ours = view.lightmap_views(cameras, str(tmp_path), "zenith", resolution=RESOLUTION)
+    reference = view.cycles_lightmap_pages(objects, "Lightmap", width, height, 1024, 3, False, glossy_bounces=3)
+    view.swap_lightmap_page(str(tmp_path / "Scene_lightmap.1001.exr"), reference)
+    theirs = view.lightmap_views(cameras, str(tmp_path), "cycles", resolution=RESOLUTION)
+    masks = view.covered([ours, theirs])
+    error, per_view = view.relative_rmse(ours, theirs, masks)
+    edge, rest = view.edge_and_rest_error(ours, theirs, masks)
+    print(f"default-material closed room: Zenith vs Cycles' lightmap {error:.4f} "
+          f"(views {', '.join(f'{e:.4f}' for e in per_view)}; near edges {edge:.4f}, elsewhere {rest:.4f})")
+    assert error < 1.5 * DEFAULT_ROOM_MEASURED[0] and rest < 0.02
+    assert rest < 1.5 * DEFAULT_ROOM_MEASURED[1]
 
 
 @pytest.mark.cycles

@@ -240,8 +240,9 @@ def test_command_line_fails_with_one_line_reasons(tmp_path):
 def test_materials_whose_light_the_bounces_leave_out_are_named_in_a_warning(zenith, empty_scene, tmp_path):
     """Baked objects' colours, specular layers included, come from Cycles' colour bakes, so a
     default Principled BSDF (Specular IOR Level 0.5) or a metal on a baked object needs no
-    warning.  What the bounces leave out is named: light through a transmissive material, and
-    the specular layer of an object that only casts shadows (it bounces its Base Color)."""
+    warning, and a default material's specular layer is modelled everywhere.  What the bounces
+    leave out is named: light through a transmissive material, and a coat or metal on an object
+    that only casts shadows (it bounces its Base Color)."""
     from bl_ext.user_default.zenith.addon.bake import BakeJob
 
     small_room()
@@ -260,6 +261,10 @@ def test_materials_whose_light_the_bounces_leave_out_are_named_in_a_warning(zeni
     box("Vase", (0.2, 0.2, 0.4), (1, -1, 0.2), material=glass)
     shelf = box("Shelf", (1, 0.3, 0.05), (-1, 1.5, 1.5), material=glossy.copy())
     shelf.zenith.shadows_only = True
+    lacquer = bpy.data.materials.new("Lacquer")
+    lacquer.use_nodes = True
+    lacquer.node_tree.nodes["Principled BSDF"].inputs["Coat Weight"].default_value = 1.0
+    box("Tray", (0.5, 0.3, 0.05), (-1, 1.5, 1.6), material=lacquer).zenith.shadows_only = True
 
     def warnings(bounces):
         job = BakeJob(bpy.context, "draft", str(tmp_path), bounces=bounces)
@@ -270,8 +275,8 @@ def test_materials_whose_light_the_bounces_leave_out_are_named_in_a_warning(zeni
     through = [w for w in found if "Transmission" in w]
     layered = [w for w in found if "specular layer" in w]
     assert len(through) == 1 and "Glass" in through[0]
-    assert len(layered) == 1 and "Varnish.001" in layered[0] and "Brass" not in layered[0]
-    assert not any("Varnish" in w and "Varnish.001" not in w for w in found)
+    assert len(layered) == 1 and "Lacquer" in layered[0] and "Brass" not in layered[0]
+    assert not any("Varnish" in w for w in found)
     assert warnings(0) == []
 
 

@@ -154,12 +154,13 @@ def truth_views(cameras, folder, samples, bounces, resolution=(128, 96)):
     return render_views(cameras, folder, "truth", samples, bounces, resolution)
 
 
-def cycles_lightmap_pages(objects, uv_name, width, height, samples, bounces, direct_only, margin=4):
+def cycles_lightmap_pages(objects, uv_name, width, height, samples, bounces, direct_only, margin=4,
+                          glossy_bounces=0):
     """Cycles' Diffuse bake (Color off) on the lightmap's own UVs, margin 0, then extended
     ``margin`` rings over all charts at once: (H, W, 3) float32, rows from the bottom."""
     bpy.context.scene.zenith.show_baked = False
     baked = cycles_diffuse_bake(objects, uv_name, width, height, samples=samples, direct_only=direct_only,
-                                bounces=bounces)[..., :3]
+                                bounces=bounces, glossy_bounces=glossy_bounces)[..., :3]
     return extend_over_charts(baked, object_texels(objects, uv_name, width, height), margin)
 
 
