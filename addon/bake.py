@@ -23,7 +23,7 @@ import time
 import bpy
 import numpy as np
 
-from ..kernels import indirect, lightmap, texels
+from ..kernels import farm, indirect, lightmap, texels
 from ..kernels.scene import BakeError, BakeSettings
 from . import exr, preview, sky_prt, sky_relight, sky_settings, sky_sun, sky_world, snapshot, surface, writeback
 from .properties import QUALITY_KNOBS
@@ -378,10 +378,22 @@ class BakeJob:
 
     # stage 4 (worker)
     def trace(self, cancelled=lambda: False):
-        self.result = lightmap.bake(self.meshes, self.lights, self.settings, self.layout.pages,
-                                    progress=self._progress, cancelled=cancelled, sky=self.sky,
-                                    cache_dir=self.cache_dir,
-                                    albedo_pages=self.albedo_pages)
+        self.take_result(lightmap.bake(self.meshes, self.lights, self.settings, self.layout.pages,
+                                       progress=self._progress, cancelled=cancelled, sky=self.sky,
+                                       cache_dir=self.cache_dir,
+                                       albedo_pages=self.albedo_pages))
+
+    def inputs(self) -> farm.BakeInputs:
+        """Stages 1-3 (gather, unwrap, UVs and snapshot): what stage 4 bakes, for a farm's tasks."""
+        self.gather()
+        self.unwrap()
+        self.apply_uvs_and_snapshot()
+        return farm.BakeInputs(self.meshes, self.lights, self.settings, self.layout.pages, self.sky,
+                               self.albedo_pages)
+
+    def take_result(self, result):
+        """Stage 4's result, from this machine's bake or a farm's light task."""
+        self.result = result
         # The setting, and per sun what it came to ("auto" picks rays or a map by cost).
         self.result.stats["sun_shadow_methods"] = self.result.stats.pop("sun_shadows", {})
         self.result.stats["sun_shadows"] = self.settings.sun_shadows

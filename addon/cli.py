@@ -20,7 +20,7 @@ from ..kernels import hdr
 from ..kernels import lightmap
 from ..kernels.scene import BakeError
 from . import bake as bake_job
-from . import gltf, sky_options, sky_settings
+from . import farm, gltf, sky_options, sky_settings
 
 
 class _Parser(argparse.ArgumentParser):
@@ -35,6 +35,23 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
     if with_file:
         b.add_argument("blend", help=".blend file to bake")
         b.add_argument("--save-as", metavar="OUT.blend", help="save the baked scene to this file")
+    bake_options(b)
+    b.add_argument("--save", action="store_true", help="save the .blend after baking")
+    b.add_argument("--report", metavar="report.json", help="write per-phase seconds, rays, texels, memory")
+    b.add_argument("--export", metavar="LEVEL.glb", help="after the bake, export the scene as glTF (see export)")
+    _lightmap_encoding(b)
+    _farm_parsers(sub, with_file)
+    e = sub.add_parser("export", help="export the open scene as glTF with its lightmaps (MOZ_lightmap)")
+    if with_file:
+        e.add_argument("blend", help=".blend file to export")
+    e.add_argument("--out", metavar="LEVEL.glb", required=True, help=".glb (one file) or .gltf (files beside it)")
+    _lightmap_encoding(e)
+    sky_options.add_sky_parser(sub)
+    return p
+
+
+def bake_options(b) -> None:
+    """The options that say what a bake makes: preset, bounces, quality, sky, page size."""
     b.add_argument("--preset", choices=("draft", "preview", "production"))
     b.add_argument("--output", metavar="DIR", help="folder for the lightmap EXR files")
     b.add_argument("--bounces", type=int, default=None,
@@ -42,8 +59,6 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
     b.add_argument("--bounce-source", choices=("auto", "photons"),
                    help="bounces 2..N: auto (earlier gather passes over the lightmap where every reflecting "
                         "surface is baked, photons otherwise) or photons")
-    b.add_argument("--save", action="store_true", help="save the .blend after baking")
-    b.add_argument("--report", metavar="report.json", help="write per-phase seconds, rays, texels, memory")
     b.add_argument("--sun-shadows", choices=("rays", "pcf", "vsm", "esm", "esm-log", "evsm2", "evsm4", "auto"),
                    help="sun shadowing: exact rays, a prefiltered shadow map, or auto: the map where it "
                         "costs less than the sun's shadow rays (the draft preset)")
@@ -62,15 +77,23 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
     q.add_argument("--gather-rays", type=int, metavar="N", help="rays per final gather")
     sky_options.add_bake_sky_options(b)
     b.add_argument("--page-size", type=int, help="largest page side in texels (overrides the scene)")
-    b.add_argument("--export", metavar="LEVEL.glb", help="after the bake, export the scene as glTF (see export)")
-    _lightmap_encoding(b)
-    e = sub.add_parser("export", help="export the open scene as glTF with its lightmaps (MOZ_lightmap)")
+
+
+def _farm_parsers(sub, with_file) -> None:
+    j = sub.add_parser("farm-job", help="write a render farm job (Open Job Description, Flamenco) that bakes "
+                                        "the scene as tasks")
     if with_file:
-        e.add_argument("blend", help=".blend file to export")
-    e.add_argument("--out", metavar="LEVEL.glb", required=True, help=".glb (one file) or .gltf (files beside it)")
-    _lightmap_encoding(e)
-    sky_options.add_sky_parser(sub)
-    return p
+        j.add_argument("blend", help=".blend file to bake")
+    j.add_argument("--out", metavar="JOB", required=True,
+                   help="the job's folder on shared storage: its template, work files and lightmaps")
+    j.add_argument("--tasks", type=int, default=farm.DEFAULT_TASKS, help="direct-light tasks that can run at once")
+    bake_options(j)
+    t = sub.add_parser("farm-task", help="run one task of a farm job (the job's template names them)")
+    if with_file:
+        t.add_argument("blend", help=".blend file the job bakes")
+    t.add_argument("--job", metavar="JOB", required=True, help="the job's folder (farm-job --out)")
+    t.add_argument("--stage", choices=farm.STAGES, required=True)
+    t.add_argument("--task", type=int, default=0, help="the direct stage's task number")
 
 
 def _lightmap_encoding(p):
@@ -135,14 +158,15 @@ def check_file_path(path, option) -> None:
 def check_bake_args(args) -> None:
     if args.texel_density is not None and not (0 < args.texel_density < float("inf")):
         raise BakeError(f"--texel-density {args.texel_density:g}: must be a positive number of texels per metre")
-    for option, path in (("--report", args.report), ("--save-as", getattr(args, "save_as", None))):
+    for option, path in (("--report", getattr(args, "report", None)), ("--save-as", getattr(args, "save_as", None))):
         if path:
             check_file_path(path, option)
-    if args.export:
+    if getattr(args, "export", None):
         gltf.check_export_path(args.export)
 
 
-def run_bake(args, cancelled=lambda: False) -> dict:
+def make_job(args) -> bake_job.BakeJob:
+    """The bake the options ``args`` ask for, of the open scene (its Zenith settings set from them)."""
     scene = bpy.context.scene
     props = scene.zenith
     if args.texel_density is not None:
@@ -163,6 +187,11 @@ def run_bake(args, cancelled=lambda: False) -> dict:
     sky = sky_options.spec_from_args(args, sky_settings.spec_from_scene(scene, preset), table_sizes=preset)
     job = bake_job.BakeJob(bpy.context, args.preset, args.output, args.bounces, overrides, sky=sky)
     job._progress = _progress_printer(job)
+    return job
+
+
+def run_bake(args, cancelled=lambda: False) -> dict:
+    job = make_job(args)
     report = job.run_blocking(cancelled)
     for warning in job.warnings:
         print(f"zenith: warning: {warning}", file=sys.stderr)
@@ -203,7 +232,7 @@ def _run(argv, prog, with_file, signals) -> int:
     args = parser(prog, with_file).parse_args(argv)
     if args.command == "sky":
         return sky_options.run_sky(args)
-    if args.command == "bake":
+    if args.command in ("bake", "farm-job"):
         check_bake_args(args)
     if with_file:
         if not os.path.isfile(args.blend):
@@ -211,6 +240,13 @@ def _run(argv, prog, with_file, signals) -> int:
         bpy.ops.wm.open_mainfile(filepath=os.path.abspath(args.blend), load_ui=False)
     if args.command == "export":
         run_export(args.out, args.lightmap_encoding)
+        return 0
+    if args.command == "farm-job":
+        folder = farm.write_job(args, bpy.data.filepath, launcher(with_file))
+        print(f"zenith: wrote the farm job {folder}", file=sys.stderr)
+        return 0
+    if args.command == "farm-task":
+        farm.run_task(args, make_job, signals.cancelled)
         return 0
     if args.save and not getattr(args, "save_as", None) and not bpy.data.filepath:
         raise BakeError("--save: the scene has never been saved; use --save-as")
@@ -222,6 +258,13 @@ def _run(argv, prog, with_file, signals) -> int:
     if args.export:
         run_export(args.export, args.lightmap_encoding)
     return 0
+
+
+def launcher(with_file: bool) -> farm.Launcher:
+    """How a farm task starts Zenith here: this Python with bin/zenith, or Blender's -c zenith."""
+    if with_file:
+        return farm.Launcher([sys.executable, os.path.abspath(sys.argv[0])], blend_after_command=True)
+    return farm.Launcher([bpy.app.binary_path, "-b", farm.BLEND, "-c", "zenith"], blend_after_command=False)
 
 
 def register():

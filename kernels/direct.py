@@ -379,11 +379,16 @@ class DirectOptions:
     None, or about how many of the lights each point traces where lights take fewer than
     ADAPTIVE_FROM samples (gather hits): each light is traced at a point with probability
     p = K x its share of a cheap unshadowed estimate (_light_share), at least PICK_FLOOR, and
-    weighted 1 / p, so the sum stays unbiased (Shirley, Wang & Zimmerman 1996)."""
+    weighted 1 / p, so the sum stays unbiased (Shirley, Wang & Zimmerman 1996).  part: None
+    (every texel), or (task, tasks): only the task-th of ``tasks`` runs of whole chunks is lit,
+    the rest left 0, each chunk with the random stream a whole bake gives it, so the parts of a
+    bake split over machines add up to the one-machine result bit for bit ((0, 0): none, the
+    random stream drawn all the same)."""
 
     progress: object = None
     cancelled: object = None
     pick_lights: float | None = None
+    part: tuple[int, int] | None = None
 
 
 def direct_light(tracer, receivers: Receivers, sources: LightSources, settings, rng,
@@ -413,14 +418,16 @@ def direct_light(tracer, receivers: Receivers, sources: LightSources, settings, 
     chunk = int(np.clip(RAYS_PER_BATCH // most, 256, TEXELS_PER_CHUNK))
     starts = list(range(0, n, chunk))
     seeds = rng.integers(0, 2**63 - 1, size=len(starts))
+    todo = _chunks_of_part(len(starts), options.part)
     work = DirectWork(tracer, points, receivers.normals, receivers.geometric_normals, jobs, emitters,
                       sun_visibility, receivers.footprint, options.pick_lights)
-    total_work = sum(s for _, s in jobs) * n
+    total_work = max(sum(s for _, s in jobs) * sum(min(chunk, n - starts[k]) for k in todo), 1)
     done = [0]
     lock = threading.Lock()
     stop = [False]
 
-    def run(k):
+    def run(j):
+        k = todo[j]
         if stop[0] or (cancelled is not None and cancelled()):
             stop[0] = True
             return
@@ -431,10 +438,20 @@ def direct_light(tracer, receivers: Receivers, sources: LightSources, settings, 
             if progress is not None:
                 progress(done[0] / total_work)
 
-    run_chunks(run, len(starts), getattr(tracer, "threads", 1))
+    run_chunks(run, len(todo), getattr(tracer, "threads", 1))
     if stop[0]:
         return None
     return result
+
+
+def _chunks_of_part(chunks: int, part) -> list[int]:
+    """The chunk indices a DirectOptions.part lights: all, or the task-th of ``tasks`` runs."""
+    if part is None:
+        return list(range(chunks))
+    task, tasks = part
+    if tasks <= 0:
+        return []
+    return [k for k in range(chunks) if k * tasks // chunks == task]
 
 
 @dataclass

@@ -578,9 +578,9 @@ class LookupMaker:
         return made
 
 
-def direct_pass(run: BakeRun, scene: BakeScene, found: BakeTexels) -> DirectPass:
+def direct_pass(run: BakeRun, scene: BakeScene, found: BakeTexels, part=None) -> DirectPass:
     """The lights' and the emitters' direct light at the texels (kernels.direct), suns shadowed
-    by rays or by a shadow map (``sun_shadow_method``)."""
+    by rays or by a shadow map (``sun_shadow_method``); ``part``: DirectOptions.part."""
     settings, phases = run.settings, run.phases
     emitters = emitter_set(scene)
     sun_methods = {id(sun): sun_shadow_method(settings, sun, len(found.points))
@@ -596,7 +596,7 @@ def direct_pass(run: BakeRun, scene: BakeScene, found: BakeTexels) -> DirectPass
     light = direct.direct_light(scene.tracer,
                                 direct.Receivers(found.points, found.normals, found.geo, found.footprints),
                                 direct.LightSources(scene.lights, emitters, sun_maps), settings, run.rng,
-                                direct.DirectOptions(phases.report, run.cancelled))
+                                direct.DirectOptions(phases.report, run.cancelled, part=part))
     seconds = time.perf_counter() - t0
     if light is None:
         raise Cancelled()
@@ -681,21 +681,22 @@ def finish_pages(scene: BakeScene, found: BakeTexels, light, transfer, settings:
     return pages, coverages, transfer_pages, sky_reached
 
 
-def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,
-         layout_pages, progress=None, cancelled=None, sky=None, cache_dir: str | None = None,
-         albedo_pages=None) -> BakeResult:
-    """Bake direct light (and with ``settings.bounces`` indirect, with ``sky`` sky light) into
-    lightmap pages.  The stages, in order: check the snapshots (bake_scene), build the ray scene,
-    place the texels (page_texels), light them (direct_pass, indirect_pass, sky_pass), then
-    dilate and stitch the pages (finish_pages).
+@dataclass
+class BakeStart:
+    """A bake up to its light: the run, the checked scene with its ray scene, the texels and the
+    warnings so far (``begin``)."""
 
-    Each baked mesh carries ``lightmap_uv`` in [0, 1] of its ``page``;
-    layout_pages: (width, height) per page, from ``layout``.
-    sky: a kernels.skylight.SkySpec or None.  Its light is added to the texels
-    at its time of day, or, with ``sky.prt``, kept as per-texel SH transfer
-    pages (BakeResult.transfer_pages) so the add-on can relight it.
-    Raises BakeError on bad input, Cancelled on cancel.
-    """
+    run: BakeRun
+    scene: BakeScene
+    found: BakeTexels
+    warnings: list
+
+
+def begin(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings, layout_pages,
+          progress=None, cancelled=None, sky=None, cache_dir: str | None = None) -> BakeStart:
+    """The stages before the light, in order: check the snapshots (bake_scene), build the ray
+    scene, place the texels (page_texels).  Every part of a bake split over machines
+    (kernels.farm) begins with them and so draws the same random stream."""
     validate_settings(settings)
     meshes, lights, settings = local_frame(meshes, lights, settings)
     warnings: list[str] = []
@@ -711,8 +712,33 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
     members = page_members(scene.targets, page_sizes)
     phases.begin("texels")
     found = page_texels(run, scene, members, page_sizes)
-    phases.begin("direct")
-    lit = direct_pass(run, scene, found)
+    return BakeStart(run, scene, found, warnings)
+
+
+def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: BakeSettings,
+         layout_pages, progress=None, cancelled=None, sky=None, cache_dir: str | None = None,
+         albedo_pages=None) -> BakeResult:
+    """Bake direct light (and with ``settings.bounces`` indirect, with ``sky`` sky light) into
+    lightmap pages: ``begin``, then light the texels (direct_pass, then ``light_and_finish``).
+
+    Each baked mesh carries ``lightmap_uv`` in [0, 1] of its ``page``;
+    layout_pages: (width, height) per page, from ``layout``.
+    sky: a kernels.skylight.SkySpec or None.  Its light is added to the texels
+    at its time of day, or, with ``sky.prt``, kept as per-texel SH transfer
+    pages (BakeResult.transfer_pages) so the add-on can relight it.
+    Raises BakeError on bad input, Cancelled on cancel.
+    """
+    start = begin(meshes, lights, settings, layout_pages, progress, cancelled, sky, cache_dir)
+    start.run.phases.begin("direct")
+    lit = direct_pass(start.run, start.scene, start.found)
+    return light_and_finish(start, lit, albedo_pages)
+
+
+def light_and_finish(start: BakeStart, lit: DirectPass, albedo_pages=None) -> BakeResult:
+    """The bake after its direct light ``lit``: indirect and sky light, then the pages dilated
+    and stitched (finish_pages)."""
+    run, scene, found, warnings = start.run, start.scene, start.found, start.warnings
+    settings, sky, phases = run.settings, scene.sky, run.phases
     light, indirect_stats, transfer = lit.light, None, None
     if settings.bounces > 0:
         phases.begin("indirect")
