@@ -31,7 +31,7 @@ from .texels import orthonormal_basis
 R2 = np.array([0.7548776662466927, 0.5698402909980532])  # Roberts' R2 sequence, as direct.py
 RAYS_PER_CHUNK = 1 << 18
 GATHER_RAYS_PER_CHUNK = 1 << 16  # trace_gather's chunks: small enough that every core has some
-PAIRS_PER_CHUNK = 1 << 20
+PAIRS_PER_CHUNK = 1 << 18
 POINTS_PER_CLUSTER = 16  # k-means runs on this many texels per cluster, drawn at random
 # One k-means step after the seeding places centres about as well as three, for a third of
 # their time; none at all costs accuracy (docs/tuning-history.md).
@@ -381,11 +381,18 @@ class Blend:
                 r, texel, eps = r[keep], texel[keep], eps[keep]
             w = 1.0 / np.maximum(eps, 1e-6) - 1.0 / a_max
             self._accumulate(r, texel, w, records)
-            if keep_pairs:
-                kept.append((r, texel, w))
+            if keep_pairs:  # stored small: indices below 2^31, weights to float32's 7 digits
+                kept.append((r.astype(np.int32), texel.astype(np.int32), w.astype(np.float32)))
         return _pairs(kept)
 
     def _accumulate(self, r, texel, w, records: Records):
+        """Add the pairs (record r, texel, weight w) to the sums, PAIRS_PER_CHUNK at a time so
+        the per-pair temporaries stay bounded."""
+        for start in range(0, len(r), PAIRS_PER_CHUNK):
+            sl = slice(start, start + PAIRS_PER_CHUNK)
+            self._accumulate_chunk(r[sl], texel[sl], w[sl], records)
+
+    def _accumulate_chunk(self, r, texel, w, records: Records):
         n = len(self.points)
         self.weight += np.bincount(texel, w, minlength=n)
         scalar_value = records.value.mean(axis=1)

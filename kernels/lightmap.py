@@ -14,7 +14,7 @@ import numpy as np
 
 from . import atlas, direct, indirect, post, principled, shadowmap, skylight, texels
 from .numerics import TINY
-from .process import peak_memory_mb
+from .process import MemoryWatch, peak_memory_mb
 from .raytrace import Tracer, run_chunks
 from .scene import (AUTO_MAP, MAP_COST_IN_RAYS, BakeError, BakeSettings, LightSnapshot, MeshSnapshot,
                     emitting_lights, validate_settings)
@@ -42,10 +42,12 @@ class Phases:
         self.progress = progress
         self._name = None
         self._start = 0.0
+        self.memory = MemoryWatch()
 
     def begin(self, name):
         self.end()
         self._name, self._start = name, time.perf_counter()
+        self.memory.phase(name)
         if self.progress:
             self.progress(name, 0.0)
 
@@ -786,6 +788,7 @@ def bake_stats(run: BakeRun, scene: BakeScene, found: BakeTexels, lit: DirectPas
         "leak_fixed_texels": found.leak_moved,
         "buried_texels": found.buried,
         "peak_memory_mb": peak_memory_mb(),
+        "phase_peak_memory_mb": run.phases.memory.stop(),
         "threads": tracer.threads,
         "bounces": run.settings.bounces,
         "sun_shadows": {l.name: sun_methods[id(l)] for l in scene.lights if id(l) in sun_methods},
