@@ -23,7 +23,7 @@ import time
 import bpy
 import numpy as np
 
-from ..kernels import farm, indirect, lightmap, texels
+from ..kernels import farm, indirect, lightmap, progressive, texels
 from ..kernels.scene import BakeError, BakeSettings
 from . import exr, preview, sky_prt, sky_relight, sky_settings, sky_sun, sky_world, snapshot, surface, writeback
 from .properties import QUALITY_KNOBS
@@ -88,7 +88,8 @@ class BakeJob:
     sky: a kernels.skylight.SkySpec, None for no sky light, or SCENE_SKY (the Sky panel's).
     """
 
-    def __init__(self, context, preset=None, output=None, bounces=None, overrides=None, sky=SCENE_SKY):
+    def __init__(self, context, preset=None, output=None, bounces=None, overrides=None, sky=SCENE_SKY,
+                 goal=None):
         self.scene = context.scene
         self.view_layer = context.view_layer
         props = self.scene.zenith
@@ -129,6 +130,8 @@ class BakeJob:
         self._saved_evaluated = []  # (object, previous page, what write_evaluated_uvs returned)
         self._saved_nodes = []  # (object, what write_instance_values returned)
         self.phase, self.fraction = "starting", 0.0
+        self.goal = goal  # a kernels.progressive.Goal: bake progressively (None: in one go)
+        self.latest = None  # the progressive bake's newest level (set on the worker thread)
 
     # stage 1 (main)
     def gather(self):
@@ -378,10 +381,28 @@ class BakeJob:
 
     # stage 4 (worker)
     def trace(self, cancelled=lambda: False):
-        self.take_result(lightmap.bake(self.meshes, self.lights, self.settings, self.layout.pages,
-                                       progress=self._progress, cancelled=cancelled, sky=self.sky,
-                                       cache_dir=self.cache_dir,
-                                       albedo_pages=self.albedo_pages))
+        args = dict(progress=self._progress, cancelled=cancelled, sky=self.sky, cache_dir=self.cache_dir,
+                    albedo_pages=self.albedo_pages)
+        if self.goal is None:
+            self.take_result(lightmap.bake(self.meshes, self.lights, self.settings, self.layout.pages, **args))
+            return
+        refined = progressive.refine(self.meshes, self.lights, self.settings, self.layout.pages, goal=self.goal,
+                                     on_level=self._on_level, **args)
+        self.take_result(refined.result)
+
+    def _on_level(self, level):
+        self.latest = level
+
+    def show_level(self, level):
+        """A progressive bake's level in the materials now, in place of the one before (main thread)."""
+        image = writeback.load_lightmap_image(writeback.write_pages(self.folder, self.stem, level.result.pages)[0])
+        self._wire(image)
+
+    def keep_latest(self):
+        """After Esc or a failure mid-refinement: the newest level shown is the bake's result."""
+        self.result = None
+        self.take_result(self.latest.result)
+        self.finish()
 
     def inputs(self) -> farm.BakeInputs:
         """Stages 1-3 (gather, unwrap, UVs and snapshot): what stage 4 bakes, for a farm's tasks."""
@@ -404,6 +425,15 @@ class BakeJob:
         t = time.perf_counter()
         files = writeback.write_pages(self.folder, self.stem, self.result.pages)
         image = writeback.load_lightmap_image(files[0])
+        self._wire(image)
+        self._finish_sky(image)
+        self.keep_uvs()
+        self.seconds["write"] = time.perf_counter() - t
+        self.files = files
+        self.scene.zenith.last_report = self.summary()
+
+    def _wire(self, image):
+        """Every baked surface's materials read ``image`` (the lightmap) through its UVs."""
         show = self.scene.zenith.show_baked
         pieces = list({placed.ob.name_full: placed.ob for placed in self.pieces}.values())
         writeback.mark_lightmapped(self.scene, self.targets + [p.parent for p in self.pieces if p.index is None],
@@ -413,11 +443,6 @@ class BakeJob:
             for slot in ob.material_slots:
                 if slot.material is not None:
                     writeback.wire_material(slot.material, image, self.uv_name, show)
-        self._finish_sky(image)
-        self.keep_uvs()
-        self.seconds["write"] = time.perf_counter() - t
-        self.files = files
-        self.scene.zenith.last_report = self.summary()
 
     def _finish_sky(self, lightmap_image):
         """PRT pages and their node group (relightable sky), or plain baked sky; the World follows."""

@@ -17,7 +17,7 @@ import warnings
 import bpy
 
 from ..kernels import hdr
-from ..kernels import lightmap
+from ..kernels import lightmap, progressive
 from ..kernels.scene import BakeError
 from . import bake as bake_job
 from . import farm, gltf, sky_options, sky_settings
@@ -36,6 +36,11 @@ def parser(prog="blender -c zenith", with_file=False) -> argparse.ArgumentParser
         b.add_argument("blend", help=".blend file to bake")
         b.add_argument("--save-as", metavar="OUT.blend", help="save the baked scene to this file")
     bake_options(b)
+    g = b.add_argument_group("progressive (refine in place, stop early)")
+    g.add_argument("--target-error", type=float, metavar="E",
+                   help="stop when the bake's own error estimate is at most E (0.02: within 2%% of converged)")
+    g.add_argument("--time-budget", type=float, metavar="SECONDS",
+                   help="stop before a refinement level that would end past SECONDS from the bake's start")
     b.add_argument("--save", action="store_true", help="save the .blend after baking")
     b.add_argument("--report", metavar="report.json", help="write per-phase seconds, rays, texels, memory")
     b.add_argument("--export", metavar="LEVEL.glb", help="after the bake, export the scene as glTF (see export)")
@@ -156,6 +161,10 @@ def check_file_path(path, option) -> None:
 
 
 def check_bake_args(args) -> None:
+    for option, value in (("--target-error", getattr(args, "target_error", None)),
+                          ("--time-budget", getattr(args, "time_budget", None))):
+        if value is not None and not (0 < value < float("inf")):
+            raise BakeError(f"{option} {value:g}: must be a positive number")
     if args.texel_density is not None and not (0 < args.texel_density < float("inf")):
         raise BakeError(f"--texel-density {args.texel_density:g}: must be a positive number of texels per metre")
     for option, path in (("--report", getattr(args, "report", None)), ("--save-as", getattr(args, "save_as", None))):
@@ -163,6 +172,16 @@ def check_bake_args(args) -> None:
             check_file_path(path, option)
     if getattr(args, "export", None):
         gltf.check_export_path(args.export)
+
+
+FARM_JOB_ONLY = ("command", "blend", "out", "tasks")
+
+
+def bake_namespace(stored: dict) -> argparse.Namespace:
+    """The bake options of a farm job: the bake command's defaults, then the job's ``stored``."""
+    options = vars(parser().parse_args(["bake"]))
+    options.update(stored)
+    return argparse.Namespace(**options)
 
 
 def make_job(args) -> bake_job.BakeJob:
@@ -185,7 +204,10 @@ def make_job(args) -> bake_job.BakeJob:
     }
     preset = args.preset or props.preset
     sky = sky_options.spec_from_args(args, sky_settings.spec_from_scene(scene, preset), table_sizes=preset)
-    job = bake_job.BakeJob(bpy.context, args.preset, args.output, args.bounces, overrides, sky=sky)
+    goal = None
+    if getattr(args, "target_error", None) is not None or getattr(args, "time_budget", None) is not None:
+        goal = progressive.Goal(args.target_error, args.time_budget)
+    job = bake_job.BakeJob(bpy.context, args.preset, args.output, args.bounces, overrides, sky=sky, goal=goal)
     job._progress = _progress_printer(job)
     return job
 
@@ -196,6 +218,13 @@ def run_bake(args, cancelled=lambda: False) -> dict:
     for warning in job.warnings:
         print(f"zenith: warning: {warning}", file=sys.stderr)
     print(f"zenith: baked {job.summary()} into {job.folder}", file=sys.stderr)
+    refined = report.get("progressive")
+    if refined:
+        last = refined["levels"][-1]
+        why = {"target": "the target error is met", "budget": "the time budget would be spent",
+               "done": "the preset's last level is done"}[refined["stopped"]]
+        print(f"zenith: stopped at {last['name']} after {last['seconds']:.1f} s, about "
+              f"{100 * last['error_estimate']:.1f}% from converged: {why}", file=sys.stderr)
     if args.report:
         bake_job.write_report(args.report, report)
     return report
@@ -242,11 +271,13 @@ def _run(argv, prog, with_file, signals) -> int:
         run_export(args.out, args.lightmap_encoding)
         return 0
     if args.command == "farm-job":
-        folder = farm.write_job(args, bpy.data.filepath, launcher(with_file))
+        options = {key: value for key, value in vars(args).items() if key not in FARM_JOB_ONLY}
+        folder = farm.write_job(options, bpy.data.filepath, args.out, args.tasks,
+                                farm.script_launcher(sys.argv[0]) if with_file else farm.blender_launcher())
         print(f"zenith: wrote the farm job {folder}", file=sys.stderr)
         return 0
     if args.command == "farm-task":
-        farm.run_task(args, make_job, signals.cancelled)
+        farm.run_task(args, lambda stored: make_job(bake_namespace(stored)), signals.cancelled)
         return 0
     if args.save and not getattr(args, "save_as", None) and not bpy.data.filepath:
         raise BakeError("--save: the scene has never been saved; use --save-as")
@@ -258,13 +289,6 @@ def _run(argv, prog, with_file, signals) -> int:
     if args.export:
         run_export(args.export, args.lightmap_encoding)
     return 0
-
-
-def launcher(with_file: bool) -> farm.Launcher:
-    """How a farm task starts Zenith here: this Python with bin/zenith, or Blender's -c zenith."""
-    if with_file:
-        return farm.Launcher([sys.executable, os.path.abspath(sys.argv[0])], blend_after_command=True)
-    return farm.Launcher([bpy.app.binary_path, "-b", farm.BLEND, "-c", "zenith"], blend_after_command=False)
 
 
 def register():

@@ -8,7 +8,6 @@ them); the merge saves the baked level beside them under the level's own file na
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -27,7 +26,6 @@ JOB_FILE = "farm.json"
 TEMPLATE = "zenith.template.json"
 PARAMETERS = "parameters.json"  # the job's parameters: openjd run TEMPLATE -p file://PARAMETERS
 FLAMENCO_SCRIPT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "flamenco_zenith_bake.js")
-NOT_BAKE_OPTIONS = ("command", "blend", "out", "tasks", "job", "stage", "task")
 
 
 @dataclass
@@ -63,20 +61,32 @@ class JobFolder:
         return os.path.join(self.root, os.path.basename(blend))
 
 
-def write_job(args, blend: str, launcher: Launcher) -> str:
-    """farm.json, the Open Job Description template and the Flamenco job type, in ``args.out``."""
+def blender_launcher() -> Launcher:
+    """Farm tasks start this Blender: ``blender -b LEVEL -c zenith``."""
+    return Launcher([bpy.app.binary_path, "-b", BLEND, "-c", "zenith"], blend_after_command=False)
+
+
+def script_launcher(script: str) -> Launcher:
+    """Farm tasks start this Python with the bpy module and bin/zenith (``script``)."""
+    return Launcher([sys.executable, os.path.abspath(script)], blend_after_command=True)
+
+
+def write_job(options: dict, blend: str, out: str, tasks: int, launcher: Launcher) -> str:
+    """farm.json, the Open Job Description template and its parameters and the Flamenco job type
+    in the job folder ``out``; ``options``: the bake's command-line options that differ from the
+    scene's own settings."""
     if not blend:
         raise BakeError("farm-job: the scene has never been saved; farm machines open it from a .blend file")
-    if args.tasks < 1:
-        raise BakeError(f"--tasks {args.tasks}: a job needs at least one direct-light task")
-    folder = JobFolder(os.path.abspath(args.out))
+    if tasks < 1:
+        raise BakeError(f"--tasks {tasks}: a job needs at least one direct-light task")
+    folder = JobFolder(os.path.abspath(out))
     os.makedirs(folder.root, exist_ok=True)
-    options = {key: value for key, value in vars(args).items() if key not in NOT_BAKE_OPTIONS}
+    options = dict(options)
     options["output"] = os.path.abspath(options["output"]) if options.get("output") else folder.lightmaps
     with open(os.path.join(folder.root, JOB_FILE), "w") as f:
-        json.dump({"format": stages.FORMAT, "blend": os.path.abspath(blend), "tasks": args.tasks,
+        json.dump({"format": stages.FORMAT, "blend": os.path.abspath(blend), "tasks": tasks,
                    "bake": options}, f, indent=1)
-    template = openjd_template(os.path.abspath(blend), args.tasks, launcher)
+    template = openjd_template(os.path.abspath(blend), tasks, launcher)
     with open(os.path.join(folder.root, TEMPLATE), "w") as f:
         json.dump(template, f, indent=1)
     with open(os.path.join(folder.root, PARAMETERS), "w") as f:
@@ -134,10 +144,11 @@ def _printer(phase, fraction):
 
 
 def run_task(args, make_job, cancelled) -> None:
-    """One task of the job in ``args.job``: ``make_job(options)`` builds the open scene's BakeJob."""
+    """One task of the job in ``args.job``: ``make_job(options)`` builds the open scene's BakeJob
+    from the job's stored bake options (a dict)."""
     folder = JobFolder(os.path.abspath(args.job))
     job = read_job(folder)
-    options = argparse.Namespace(**job["bake"])
+    options = job["bake"]
     if args.stage == "direct":
         stages.direct_task(folder.work, args.task, job["tasks"], _printer, cancelled)
     elif args.stage == "light":

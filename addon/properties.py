@@ -184,6 +184,13 @@ class ZenithSceneSettings(Properties):
     type = bpy.types.Scene
 
     preset: EnumProperty(name="Preset", items=PRESETS, default="preview")
+    target_error: FloatProperty(
+        name="Target Error", default=0.0, min=0.0, max=1.0, subtype="FACTOR", precision=3,
+        description="Stop refining once the bake's own estimate of its error (relative to converged) is at "
+                    "most this; 0: refine up to the preset")
+    time_budget: FloatProperty(
+        name="Time Budget", default=0.0, min=0.0, unit="TIME_ABSOLUTE",
+        description="Stop refining before a level that would end past this many seconds; 0: no budget")
     texel_density: FloatProperty(name="Texel Density", description="Lightmap texels per metre",
                                  default=10.0, min=0.01, soft_max=256.0)
     page_size: IntProperty(name="Page Size", description="Largest lightmap page, texels per side",

@@ -393,8 +393,8 @@ class Blend:
             self._accumulate_chunk(r[sl], texel[sl], w[sl], records)
 
     def _accumulate_chunk(self, r, texel, w, records: Records):
-        n = len(self.points)
-        self.weight += np.bincount(texel, w, minlength=n)
+        scatter = _Scatter(texel, len(self.points))
+        scatter.add(self.weight, w)
         scalar_value = records.value.mean(axis=1)
         np.maximum.at(self.high, texel, scalar_value[r])
         np.minimum.at(self.low, texel, scalar_value[r])
@@ -404,12 +404,12 @@ class Blend:
         v = np.einsum("ij,ij->i", d, np.take(self.tangents[1], texel, axis=0), optimize=True)
         wu, wv = w * u, w * v
         for j, m in enumerate((wu, wv, wu * u, wu * v, wv * v)):
-            self.moments[:, j] += np.bincount(texel, m, minlength=n)
+            scatter.add(self.moments[:, j], m)
         for c in range(3):
             value = records.value[r, c]
-            self.sum[:, c] += np.bincount(texel, w * value, minlength=n)
-            self.first[:, 0, c] += np.bincount(texel, wu * value, minlength=n)
-            self.first[:, 1, c] += np.bincount(texel, wv * value, minlength=n)
+            scatter.add(self.sum[:, c], w * value)
+            scatter.add(self.first[:, 0, c], wu * value)
+            scatter.add(self.first[:, 1, c], wv * value)
             np.maximum.at(self.high3[:, c], texel, value)
             np.minimum.at(self.low3[:, c], texel, value)
 
@@ -455,6 +455,23 @@ class Blend:
         gv = (a[:, None] * cv - cuv[:, None] * cu) * inverse
         value = mean - gu * su[:, None] - gv * sv[:, None]
         return np.clip(value, self.low3[i], self.high3[i])
+
+
+class _Scatter:
+    """Sums of per-pair values into per-texel arrays.  Where a chunk's pairs touch few of the
+    texels, over the touched ones only: a bincount over every texel per chunk would make a large
+    bake's blend quadratic in its texels."""
+
+    def __init__(self, texel: np.ndarray, texels: int):
+        if 4 * len(texel) >= texels:
+            self.at, self.index, self.size = slice(None), texel, texels
+        else:
+            self.at, self.index = np.unique(texel, return_inverse=True)
+            self.size = len(self.at)
+
+    def add(self, target: np.ndarray, values: np.ndarray):
+        """target (N,) (a view is written through) += the sum of ``values`` per texel."""
+        target[self.at] += np.bincount(self.index, values, minlength=self.size)
 
 
 def _pairs(kept):
@@ -618,6 +635,7 @@ class CacheRun:
         self.visibility.append(blend.visibility_rays)
         stats["visibility rays"] = int(sum(self.visibility))
         stats["records"] = len(records)
+        stats["texel noise"] = blend.noise.astype(np.float32)  # the largest standard error reaching each texel
         return value, stats
 
     def gather_level(self, todo: np.ndarray, level: int, spacing: float, remaining: int) -> LevelGather:

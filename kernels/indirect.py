@@ -157,7 +157,8 @@ def indirect_light(tracer, points, normals, geometric_normals, lights, emitters,
     seconds["irradiance cache"] += max(spent - cache_stats["seconds"]["interpolation"], 0.0)
     if cut is not None:
         stats["exact estimates"] = int(cut.photons.estimates)
-    for key in ("clusters", "gather rays", "visibility rays", "uncovered texels", "refined texels", "records"):
+    for key in ("clusters", "gather rays", "visibility rays", "uncovered texels", "refined texels", "records",
+                "texel noise"):
         stats[key] = cache_stats.get(key)
     result = np.clip(np.nan_to_num(value, nan=0.0, posinf=0.0), 0.0, None).astype(np.float32)
     return result, stats

@@ -738,8 +738,8 @@ def bake(meshes: list[MeshSnapshot], lights: list[LightSnapshot], settings: Bake
 
 def light_and_finish(start: BakeStart, lit: DirectPass, albedo_pages=None) -> BakeResult:
     """The bake after its direct light ``lit``: indirect and sky light, then the pages dilated
-    and stitched (finish_pages)."""
-    run, scene, found, warnings = start.run, start.scene, start.found, start.warnings
+    and stitched (``finish``)."""
+    run, scene, found = start.run, start.scene, start.found
     settings, sky, phases = run.settings, scene.sky, run.phases
     light, indirect_stats, transfer = lit.light, None, None
     if settings.bounces > 0:
@@ -752,16 +752,22 @@ def light_and_finish(start: BakeStart, lit: DirectPass, albedo_pages=None) -> Ba
         if not sky.prt:
             light = light + sky_light
         run.check_cancel()
-    phases.begin("post")
-    pages, coverages, transfer_pages, sky_reached = finish_pages(scene, found, light, transfer, settings)
-    phases.end()
+    return finish(start, lit, light, transfer, indirect_stats)
 
+
+def finish(start: BakeStart, lit: DirectPass, light, transfer, indirect_stats) -> BakeResult:
+    """The texels' ``light`` (V, 3) (and the sky's ``transfer``) as dilated, seam-stitched pages,
+    with the bake's stats."""
+    run, scene, found, warnings = start.run, start.scene, start.found, start.warnings
+    run.phases.begin("post")
+    pages, coverages, transfer_pages, sky_reached = finish_pages(scene, found, light, transfer, run.settings)
+    run.phases.end()
     stats = bake_stats(run, scene, found, lit, indirect_stats, int(sum(c.sum() for c in coverages)))
     if transfer is not None:
         stats["sky_unreached_objects"] = [m.name for m in scene.targets if m.name not in sky_reached]
-        if not sky_reached:
+        if not sky_reached and not any("the sky reaches none" in w for w in warnings):
             warnings.append("the sky reaches none of the baked objects: no sky transfer pages")
-    result = BakeResult(pages, coverages, stats, warnings)
+    result = BakeResult(pages, coverages, stats, list(warnings))
     result.transfer_pages = transfer_pages if transfer is not None else None
     return result
 
@@ -788,13 +794,13 @@ def bake_stats(run: BakeRun, scene: BakeScene, found: BakeTexels, lit: DirectPas
         "leak_fixed_texels": found.leak_moved,
         "buried_texels": found.buried,
         "peak_memory_mb": peak_memory_mb(),
-        "phase_peak_memory_mb": run.phases.memory.stop(),
+        "phase_peak_memory_mb": dict(run.phases.memory.peaks),
         "threads": tracer.threads,
         "bounces": run.settings.bounces,
         "sun_shadows": {l.name: sun_methods[id(l)] for l in scene.lights if id(l) in sun_methods},
     }
     if indirect_stats is not None:
-        stats["indirect"] = {k: v for k, v in indirect_stats.items() if k != "phase_seconds"}
+        stats["indirect"] = {k: v for k, v in indirect_stats.items() if k not in ("phase_seconds", "texel noise")}
     return stats
 
 

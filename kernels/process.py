@@ -7,7 +7,10 @@ macOS; Windows reports the peak working set through ``GetProcessMemoryInfo``.
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
+import threading
+import weakref
 
 try:
     import resource
@@ -52,10 +55,8 @@ def resident_memory_mb() -> float:
 
 
 try:
-    import os as _os
-
-    _PAGE = _os.sysconf("SC_PAGE_SIZE")
-except (AttributeError, ValueError, OSError):
+    _PAGE = os.sysconf("SC_PAGE_SIZE")
+except (AttributeError, ValueError, OSError):  # Windows has no sysconf
     _PAGE = 4096
 
 
@@ -65,9 +66,6 @@ class MemoryWatch:
     thread ends with ``stop`` or when the watch is no longer referenced (a bake that failed)."""
 
     def __init__(self, interval: float = 0.05):
-        import threading
-        import weakref
-
         self.interval, self.peaks, self._name = interval, {}, None
         self._stop = threading.Event()
         threading.Thread(target=MemoryWatch._sample, args=(weakref.ref(self), self._stop, interval),

@@ -1,4 +1,4 @@
-"""Bake, Unwrap and Clear.
+"""Bake, Unwrap, Clear and Write Farm Job.
 
 In the UI the heavy stages run on a worker thread while a modal timer keeps
 Blender responsive, shows phase and percentage in the status bar, and lets
@@ -9,7 +9,8 @@ import threading
 
 import bpy
 
-from ..addon import bake, preview
+from ..addon import bake, farm, preview
+from ..kernels import progressive
 from ..addon.bake import BakeJob
 from ..kernels.lightmap import Cancelled
 from ..kernels.scene import BakeError
@@ -41,8 +42,12 @@ class ZENITH_OT_bake(bpy.types.Operator):
     _on_worker = {"unwrap", "trace"}
 
     def execute(self, context):
+        props = context.scene.zenith
+        goal = None  # headless: in one go, unless a target or a budget asks for refinement
+        if props.target_error or props.time_budget:
+            goal = progressive.Goal(props.target_error or None, props.time_budget or None)
         try:
-            job = BakeJob(context, self.preset or None, self.output or None)
+            job = BakeJob(context, self.preset or None, self.output or None, goal=goal)
             job.run_blocking()
         except (BakeError, Cancelled) as error:
             return _fail(self, error)
@@ -52,10 +57,13 @@ class ZENITH_OT_bake(bpy.types.Operator):
     def invoke(self, context, event):
         if bpy.app.background:
             return self.execute(context)
-        try:
-            self.job = BakeJob(context, self.preset or None, self.output or None)
+        try:  # in the UI the bake refines in place: its first light shows within seconds
+            props = context.scene.zenith
+            goal = progressive.Goal(props.target_error or None, props.time_budget or None)
+            self.job = BakeJob(context, self.preset or None, self.output or None, goal=goal)
         except BakeError as error:
             return _fail(self, error)
+        self.shown = None
         self.stage = 0
         self.thread = None
         self.error = None
@@ -75,20 +83,52 @@ class ZENITH_OT_bake(bpy.types.Operator):
         context.workspace.status_text_set(None)
         return status
 
+    def _show_latest(self):
+        """A new level of the refining bake goes into the materials (main thread only)."""
+        latest = getattr(self.job, "latest", None)
+        if latest is not None and latest is not getattr(self, "shown", None):
+            try:
+                self.job.show_level(latest)
+                self.shown = latest
+            except BaseException as error:
+                self.error = error
+
+    def _status(self) -> str:
+        shown = getattr(self, "shown", None)
+        estimate = f"  about {100 * shown.estimate:.1f}% from converged" if shown is not None else ""
+        stop = "Esc keeps it" if shown is not None else "Esc cancels"
+        return f"Zenith: {self.job.phase} {100 * self.job.fraction:.0f}%{estimate}  ({stop})"
+
+    def _keep_shown(self, context):
+        """Esc (or a failure) once light is shown: the newest level shown is the bake's result."""
+        try:
+            self.job.keep_latest()
+        except BaseException as error:
+            self.job.rollback()
+            _fail(self, error)
+            return self._end(context, {"CANCELLED"})
+        self.report({"WARNING"}, f"Zenith: stopped at {self.shown.name}, about {100 * self.shown.estimate:.1f}% "
+                                 f"from converged ({self.error or 'Esc'}); that light is kept")
+        _report_bake(self, self.job)
+        return self._end(context, {"FINISHED"})
+
     def modal(self, context, event):
         if event.type == "ESC":
             self.cancel_requested = True
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
         if self.thread is not None:
-            if self.thread.is_alive():
-                context.workspace.status_text_set(
-                    f"Zenith: {self.job.phase} {100 * self.job.fraction:.0f}%  (Esc cancels)")
+            alive = self.thread.is_alive()  # before showing: a finished worker's last level is shown too
+            self._show_latest()
+            if alive:
+                context.workspace.status_text_set(self._status())
                 return {"RUNNING_MODAL"}
             self.thread = None
             self.stage += 1
         if self.error is None and self.cancel_requested:
             self.error = Cancelled("cancelled; the scene is as it was")
+        if self.error is not None and getattr(self, "shown", None) is not None and self.job.result is None:
+            return self._keep_shown(context)
         if self.error is not None:
             self.job.rollback()
             self.report({"ERROR"} if not isinstance(self.error, Cancelled) else {"WARNING"},
@@ -165,5 +205,33 @@ class ZENITH_OT_clear(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (ZENITH_OT_bake, ZENITH_OT_unwrap, ZENITH_OT_shadow_preview, ZENITH_OT_clear)
+class ZENITH_OT_farm_job(bpy.types.Operator):
+    """Write this level's bake as a render farm job (Open Job Description and Flamenco) in a
+    shared folder; the farm's machines open the saved .blend"""
+
+    bl_idname = "zenith.farm_job"
+    bl_label = "Write Farm Job"
+
+    directory: bpy.props.StringProperty(subtype="DIR_PATH", description="The job's folder on shared storage")
+    tasks: bpy.props.IntProperty(name="Direct Tasks", default=farm.DEFAULT_TASKS, min=1, max=256,
+                                 description="Direct-light tasks that can run at once")
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        # Headless Blender never clears is_dirty on save; there only a file must exist.
+        if not bpy.data.filepath or (bpy.data.is_dirty and not bpy.app.background):
+            return _fail(self, "save the level first: the farm's machines open the saved .blend")
+        try:
+            folder = farm.write_job({"preset": context.scene.zenith.preset}, bpy.data.filepath,
+                                    self.directory, self.tasks, farm.blender_launcher())
+        except (BakeError, OSError) as error:
+            return _fail(self, error)
+        self.report({"INFO"}, f"Zenith: farm job written to {folder} (see docs/farm.md)")
+        return {"FINISHED"}
+
+
+classes = (ZENITH_OT_bake, ZENITH_OT_unwrap, ZENITH_OT_shadow_preview, ZENITH_OT_clear, ZENITH_OT_farm_job)
 register, unregister = bpy.utils.register_classes_factory(classes)

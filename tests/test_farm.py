@@ -184,3 +184,26 @@ def test_the_flamenco_job_type_compiles_to_the_same_graph_of_zenith_commands(zen
             assert args.job == "/farm/job"
             stages.append(args.stage)
     assert sorted(set(stages)) == sorted(farm.STAGES)
+
+
+def test_write_farm_job_in_the_ui_writes_a_job_of_blender_commands_for_the_saved_level(zenith, empty_scene, tmp_path):
+    """The Render panel's Write Farm Job refuses an unsaved or changed level (the farm opens the
+    saved file) and otherwise writes the job: its OpenJD steps run Blender on the level with
+    `-c zenith farm-task`, words the command line parses."""
+    from bl_ext.user_default.zenith.addon import cli
+
+    small_room()
+    add_light("POINT")
+    with pytest.raises(RuntimeError, match="save the level first"):
+        bpy.ops.zenith.farm_job(directory=str(tmp_path / "job"), tasks=2)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "level.blend"))
+    assert bpy.ops.zenith.farm_job(directory=str(tmp_path / "job"), tasks=2) == {"FINISHED"}
+    job = json.loads((tmp_path / "job" / "farm.json").read_text())
+    assert job["tasks"] == 2 and job["blend"] == str(tmp_path / "level.blend")
+    template = json.loads((tmp_path / "job" / "zenith.template.json").read_text())
+    for step in template["steps"]:
+        run = step["script"]["actions"]["onRun"]
+        assert run["args"][:4] == ["-b", "{{Param.Level}}", "-c", "zenith"]
+        words = [w.replace("{{Param.JobFolder}}", "job").replace("{{Task.Param.Task}}", "1") for w in run["args"][4:]]
+        assert cli.parser().parse_args(words).command == "farm-task"
+    assert template["steps"][1]["parameterSpace"]["taskParameterDefinitions"][0]["range"] == "0-1"

@@ -28,6 +28,7 @@ LAYERS = {
     "addon.sky_world": 3,
     "addon.sky_relight": 4,  # moves prt, sun and world together
     "addon.bake": 5,  # the bake job, and Clear
+    "addon.farm": 5,  # the bake job split into farm tasks
     "addon.cli": 6,  # what a user drives
     "addon.sky_options": 6,
     "operators": 6,

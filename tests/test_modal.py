@@ -20,18 +20,30 @@ class _Recorder:
         self.reports.append((set(kinds), text))
 
 
-def _modal_operator(zenith, context, output, cancel_at=None):
+def _modal_operator(zenith, context, output, cancel_at=None, cancel_after_levels=None):
     """Run ZENITH_OT_bake.modal on a stand-in `self` until it returns, feeding timer events (and
-    one Esc when stage `cancel_at` is on the worker). Returns (status, recorder, job)."""
+    one Esc when stage `cancel_at` is on the worker, or once `cancel_after_levels` levels of the
+    refining bake are shown). Returns (status, recorder, job, worker threads); the job's `shown`
+    lists (level name, estimate, first page) of every level the materials showed."""
     from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import progressive
     from bl_ext.user_default.zenith.operators.bake import ZENITH_OT_bake
 
     recorder = _Recorder()
-    op = types.SimpleNamespace(job=BakeJob(context, None, output), stage=0, thread=None, error=None,
+    job = BakeJob(context, None, output, goal=progressive.Goal())
+    job.shown = []
+    show = job.show_level
+
+    def show_level(level):
+        show(level)
+        job.shown.append((level.name, level.estimate, level.result.pages[0].copy()))
+
+    job.show_level = show_level
+    op = types.SimpleNamespace(job=job, stage=0, thread=None, error=None, shown=None,
                                cancel_requested=False, timer=object(), report=recorder.report,
                                _stages=ZENITH_OT_bake._stages, _on_worker=ZENITH_OT_bake._on_worker)
-    op._worker = lambda name: ZENITH_OT_bake._worker(op, name)
-    op._end = lambda ctx, status: ZENITH_OT_bake._end(op, ctx, status)
+    for name in ("_worker", "_end", "_show_latest", "_status", "_keep_shown"):
+        setattr(op, name, getattr(ZENITH_OT_bake, name).__get__(op))
     fake_context = types.SimpleNamespace(
         window_manager=types.SimpleNamespace(event_timer_remove=lambda timer: None),
         workspace=types.SimpleNamespace(status_text_set=recorder.status.append))
@@ -41,6 +53,8 @@ def _modal_operator(zenith, context, output, cancel_at=None):
         event = timer
         if cancel_at is not None and op.thread is not None and op._stages[op.stage] == cancel_at:
             event = esc
+        if cancel_after_levels is not None and len(job.shown) >= cancel_after_levels:
+            event, cancel_at, cancel_after_levels = esc, None, None
         status = ZENITH_OT_bake.modal(op, fake_context, event)
         if op.thread is not None:
             workers.add(op.thread.ident)
@@ -54,17 +68,29 @@ def _modal_operator(zenith, context, output, cancel_at=None):
     raise AssertionError("the modal bake never finished")
 
 
-def test_the_modal_bake_runs_its_stages_on_a_worker_and_matches_the_blocking_bake(zenith, empty_scene, tmp_path):
+def test_the_modal_bake_refines_in_place_on_a_worker_and_matches_the_blocking_bake(zenith, empty_scene, tmp_path):
+    """Pressing Bake: the stages run on a worker, the materials show the first light and then
+    each finer level in its place (the image changes, the bake's error estimate falls, shown in
+    the status bar), and the end is the blocking progressive bake's light."""
     from bl_ext.user_default.zenith.addon.bake import BakeJob
+    from bl_ext.user_default.zenith.kernels import progressive
 
     small_room()
     add_light("AREA_DISK")
+    bpy.context.scene.zenith.bounces = 2
     status, recorder, job, workers = _modal_operator(zenith, bpy.context, str(tmp_path / "modal"))
     assert status == {"FINISHED"}, recorder.reports
     assert workers and threading.get_ident() not in workers  # unwrap and trace ran off the main thread
     assert any(text and "%" in text for text in recorder.status if text)  # the status bar showed progress
+    assert any(text and "from converged" in text for text in recorder.status if text)
     assert recorder.status[-1] is None  # and was cleared
-    blocking = BakeJob(bpy.context, None, str(tmp_path / "blocking"))
+    names = [name for name, _, _ in job.shown]
+    assert len(names) >= 3 and names[0] == "first light", names
+    estimates = [estimate for _, estimate, _ in job.shown]
+    assert estimates[-1] < estimates[0]
+    assert not np.array_equal(job.shown[0][2], job.shown[-1][2])  # the image changed in place
+    np.testing.assert_array_equal(job.shown[-1][2], job.result.pages[0])
+    blocking = BakeJob(bpy.context, None, str(tmp_path / "blocking"), goal=progressive.Goal())
     blocking.run_blocking()
     for a, b in zip(job.result.pages, blocking.result.pages):
         np.testing.assert_array_equal(a, b)  # same seed, same light
@@ -79,6 +105,24 @@ def test_esc_during_the_trace_cancels_and_leaves_the_scene_as_it_was(zenith, emp
     assert any("WARNING" in kinds for kinds, _ in recorder.reports), recorder.reports
     assert counts() == before
     assert not (tmp_path / "Scene_lightmap.1001.exr").exists()
+
+
+def test_esc_once_light_is_shown_keeps_the_last_level_in_the_materials(zenith, empty_scene, tmp_path):
+    """Esc after the first level is shown stops the refinement and keeps that light: the bake
+    finishes with the shown level's pages in the lightmap and says so; its UVs stay."""
+    from bl_ext.user_default.zenith.addon import exr
+
+    small_room()
+    add_light("AREA_DISK")
+    bpy.context.scene.zenith.bounces = 2
+    status, recorder, job, _ = _modal_operator(zenith, bpy.context, str(tmp_path), cancel_after_levels=1)
+    assert status == {"FINISHED"}, recorder.reports
+    assert any("WARNING" in kinds and "kept" in text for kinds, text in recorder.reports), recorder.reports
+    kept = exr.read_exr(str(tmp_path / "Scene_lightmap.1001.exr"))
+    assert len(job.shown) < 5  # it stopped before the last level
+    np.testing.assert_allclose(kept[..., :3], job.shown[-1][2][..., :3], rtol=1e-3, atol=1e-4)  # half floats
+    assert job.result.stats["error_estimate"] == job.shown[-1][1]
+    assert all("Lightmap" in ob.data.uv_layers for ob in bpy.data.objects if ob.type == "MESH")
 
 
 def test_the_modal_bake_reports_each_of_the_jobs_warnings_as_the_blocking_bake_does(zenith, empty_scene, tmp_path):
