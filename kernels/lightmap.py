@@ -580,9 +580,10 @@ class LookupMaker:
         return made
 
 
-def direct_pass(run: BakeRun, scene: BakeScene, found: BakeTexels, part=None) -> DirectPass:
+def direct_pass(run: BakeRun, scene: BakeScene, found: BakeTexels, part=None, rows=None) -> DirectPass:
     """The lights' and the emitters' direct light at the texels (kernels.direct), suns shadowed
-    by rays or by a shadow map (``sun_shadow_method``); ``part``: DirectOptions.part."""
+    by rays or by a shadow map (``sun_shadow_method``); ``part``: DirectOptions.part; ``rows``:
+    None, or the indices of the only texels lit (the light is theirs, in that order)."""
     settings, phases = run.settings, run.phases
     emitters = emitter_set(scene)
     sun_methods = {id(sun): sun_shadow_method(settings, sun, len(found.points))
@@ -595,8 +596,12 @@ def direct_pass(run: BakeRun, scene: BakeScene, found: BakeTexels, part=None) ->
         phases.begin("direct")
     rays_before = scene.tracer.ray_count
     t0 = time.perf_counter()
-    light = direct.direct_light(scene.tracer,
-                                direct.Receivers(found.points, found.normals, found.geo, found.footprints),
+    receivers = direct.Receivers(found.points, found.normals, found.geo, found.footprints)
+    if rows is not None:
+        receivers = direct.Receivers(found.points[rows], found.normals[rows], found.geo[rows],
+                                     found.footprints.take(rows))
+        sun_maps = {key: visibility[rows] for key, visibility in sun_maps.items()}
+    light = direct.direct_light(scene.tracer, receivers,
                                 direct.LightSources(scene.lights, emitters, sun_maps), settings, run.rng,
                                 direct.DirectOptions(phases.report, run.cancelled, part=part))
     seconds = time.perf_counter() - t0

@@ -27,6 +27,9 @@ import numpy as np
 from . import indirect, lightmap
 
 DIRECT_ROUNDS = (1 / 16, 1 / 16, 1 / 8, 1 / 4, 1 / 2)  # fractions of the preset's rays, adding up to 1
+# After the first two rounds a texel takes the next only while its mean's relative standard error
+# is above this (direct.ADAPTIVE_ERROR's test, across rounds): more rays where they matter.
+ROUND_TOLERANCE = 0.01
 COARSE_INDIRECT = dict(indirect="draft", texels_per_cluster=48, gather_rays=64)
 
 
@@ -62,30 +65,36 @@ class Refined:
 
 class RoundSum:
     """The direct rounds' running ray-weighted sums per texel: the mean (V, 3) and the standard
-    error of the mean of its channel average (V,) (between-round spread, pooled)."""
+    error of the mean of its channel average (V,) (between-round spread, pooled).  A round may
+    light some texels only (``rows``); each texel's sums hold the rounds it took."""
 
-    def __init__(self):
-        self.weight, self.rounds, self.sum, self.square = 0.0, 0, None, None
+    def __init__(self, texels: int):
+        self.weight, self.rounds = np.zeros(texels), np.zeros(texels, np.int32)
+        self.sum, self.square = np.zeros((texels, 3)), np.zeros(texels)
 
-    def add(self, light: np.ndarray, weight: float):
+    def add(self, light: np.ndarray, weight: float, rows=slice(None)):
         light = np.asarray(light, np.float64)
         scalar = light.mean(axis=1)
-        if self.sum is None:
-            self.sum, self.square = np.zeros_like(light), np.zeros(len(light))
-        self.sum += weight * light
-        self.square += weight * scalar * scalar
-        self.weight += weight
-        self.rounds += 1
+        self.sum[rows] += weight * light
+        self.square[rows] += weight * scalar * scalar
+        self.weight[rows] += weight
+        self.rounds[rows] += 1
 
     def mean(self) -> np.ndarray:
-        return (self.sum / self.weight).astype(np.float32)
+        return (self.sum / np.maximum(self.weight, 1e-30)[:, None]).astype(np.float32)
 
     def standard_error(self) -> np.ndarray:
         """sqrt(sum w (x - mean)^2 / ((R - 1) sum w)): the spread of R rounds whose variance goes
         as 1 / w, as the variance of their mean."""
-        mean = self.sum.mean(axis=1) / self.weight
-        spread = np.maximum(self.square / self.weight - mean * mean, 0.0)
-        return np.sqrt(spread / max(self.rounds - 1, 1))
+        weight = np.maximum(self.weight, 1e-30)
+        mean = self.sum.mean(axis=1) / weight
+        spread = np.maximum(self.square / weight - mean * mean, 0.0)
+        return np.sqrt(spread / np.maximum(self.rounds - 1, 1))
+
+    def unsettled(self, tolerance: float) -> np.ndarray:
+        """The texels whose mean's relative standard error is above ``tolerance``."""
+        mean = self.sum.mean(axis=1) / np.maximum(self.weight, 1e-30)
+        return np.flatnonzero(self.standard_error() > tolerance * np.abs(mean))
 
 
 def relative_error(light: np.ndarray, *errors) -> float:
@@ -120,7 +129,7 @@ class ProgressiveBake:
     def __init__(self, start: lightmap.BakeStart, albedo_pages=None, goal: Goal | None = None, on_level=None):
         self.start, self.albedo_pages, self.goal, self.on_level = start, albedo_pages, goal or Goal(), on_level
         self.settings = start.run.settings
-        self.rounds = RoundSum()
+        self.rounds = RoundSum(len(start.found.points))
         self.lit = None
         self.indirect = self.indirect_error = self.indirect_stats = None
         self.coarse = None  # (indirect light (V, 3), seconds, gather work)
@@ -160,14 +169,16 @@ class ProgressiveBake:
         return self.refined("target" if self.target_met() else "done")
 
     def direct_round(self, fraction: float):
-        """One round of direct rays, averaged into the rounds so far."""
+        """One round of direct rays, averaged into the rounds so far: after the first two, at the
+        texels whose light is not yet settled (ROUND_TOLERANCE) only."""
         run, scene, found = self.start.run, self.start.scene, self.start.found
         settings = round_settings(self.settings, fraction, len(found.points), scene.lights)
+        rows = None if int(self.rounds.rounds.max(initial=0)) < 2 else self.rounds.unsettled(ROUND_TOLERANCE)
         clock = time.perf_counter()
         run.phases.begin("direct")
-        lit = lightmap.direct_pass(dataclasses.replace(run, settings=settings), scene, found)
+        lit = lightmap.direct_pass(dataclasses.replace(run, settings=settings), scene, found, rows=rows)
         self.direct_seconds += time.perf_counter() - clock
-        self.rounds.add(lit.light, fraction)
+        self.rounds.add(lit.light, fraction, slice(None) if rows is None else rows)
         rays = lit.rays + (self.lit.rays if self.lit is not None else 0)
         self.lit = lightmap.DirectPass(self.rounds.mean(), lit.emitters, lit.sun_methods, rays, self.direct_seconds)
 
