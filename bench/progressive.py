@@ -100,6 +100,9 @@ def main():
         objects, density = tradeoff.SCENES[name]()
         bpy.context.scene.zenith.texel_density = density
         direct = BakeJob(bpy.context, "production", out, bounces=args.bounces).run_blocking()
+        from zenith.addon import exr
+
+        direct_page = exr.read_exr(os.path.join(out, "Scene_lightmap.1001.exr"))[..., :3]
         levels, seconds, first_light, report = bake_levels(args.bounces, out)
         bpy.context.scene.zenith.show_baked = False
         height, width = levels[-1][3].shape[:2]
@@ -110,6 +113,7 @@ def main():
         truth = tradeoff.truth_views(cameras, out, args.truth_samples, args.bounces,
                                      f"progressive_{name}_{args.truth_samples}", cache)
         images = {level[0]: (level[3], True) for level in levels}
+        images["direct production"] = (direct_page, True)
         visible = tradeoff.visible_errors(images, reference, mask, os.path.join(out, "Scene_lightmap.1001.exr"),
                                           cameras, out, truth)
         stages = sum(v for k, v in report["phase_seconds"].items() if k in ("snapshot", "unwrap"))
@@ -118,6 +122,10 @@ def main():
         print(f"{name}: direct production {direct['seconds_total']:.1f} s, progressive {seconds:.1f} s "
               f"({seconds / direct['seconds_total']:.2f}x), first light {first_light:.1f} s after Bake "
               f"(snapshot and unwrap {stages:.1f} s)")
+        one_truth, one_cycles = visible["direct production"]
+        row["direct_production_view_vs_truth"], row["direct_production_view_vs_cycles"] = one_truth, one_cycles
+        print(f"  {'direct production':18s} {direct['seconds_total']:6.2f} s  measured: vs Cycles' lightmap "
+              f"{one_cycles:.4f}, vs the path trace {one_truth:.4f}")
         for level_name, at, estimate, _ in levels:
             vs_truth, vs_cycles = visible[level_name]
             row["levels"].append({"name": level_name, "seconds": at, "estimate": estimate,
