@@ -28,6 +28,15 @@ def _report_bake(operator, job):
     operator.report({"INFO"}, "Zenith: " + job.summary())
 
 
+def _goal(scene, refine: bool):
+    """The Render panel's Target Error and Time Budget as a progressive.Goal; None (a bake in one
+    go) where neither is set and ``refine`` is False."""
+    props = scene.zenith
+    if not (refine or props.target_error or props.time_budget):
+        return None
+    return progressive.Goal(props.target_error or None, props.time_budget or None)
+
+
 class ZENITH_OT_bake(bpy.types.Operator):
     """Bake direct, indirect and sky light into lightmaps for every included mesh object"""
 
@@ -42,12 +51,8 @@ class ZENITH_OT_bake(bpy.types.Operator):
     _on_worker = {"unwrap", "trace"}
 
     def execute(self, context):
-        props = context.scene.zenith
-        goal = None  # headless: in one go, unless a target or a budget asks for refinement
-        if props.target_error or props.time_budget:
-            goal = progressive.Goal(props.target_error or None, props.time_budget or None)
-        try:
-            job = BakeJob(context, self.preset or None, self.output or None, goal=goal)
+        try:  # headless: in one go, unless a target or a budget asks for refinement
+            job = BakeJob(context, self.preset or None, self.output or None, goal=_goal(context.scene, False))
             job.run_blocking()
         except (BakeError, Cancelled) as error:
             return _fail(self, error)
@@ -58,9 +63,7 @@ class ZENITH_OT_bake(bpy.types.Operator):
         if bpy.app.background:
             return self.execute(context)
         try:  # in the UI the bake refines in place: its first light shows within seconds
-            props = context.scene.zenith
-            goal = progressive.Goal(props.target_error or None, props.time_budget or None)
-            self.job = BakeJob(context, self.preset or None, self.output or None, goal=goal)
+            self.job = BakeJob(context, self.preset or None, self.output or None, goal=_goal(context.scene, True))
         except BakeError as error:
             return _fail(self, error)
         self.shown = None
