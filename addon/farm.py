@@ -2,8 +2,9 @@
 template and a Flamenco job type, each task a Zenith command a user could run by hand.
 
 A job's folder (on storage every machine shares) holds farm.json (the bake's options), the
-template and its parameters, the Flamenco job type, work/ (the stages' files) and lightmaps/ (the pages, named as a one-machine bake names
-them); the merge saves the baked level beside them under the level's own file name.
+template and its parameters, the Flamenco job type, work/ (the stages' files) and lightmaps/
+(the pages, named as a one-machine bake names them); the merge saves the baked level beside them
+under the level's own file name.
 """
 
 from __future__ import annotations

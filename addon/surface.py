@@ -39,7 +39,8 @@ def _surface_node(material):
 def _plain(material, albedo: bool) -> bool:
     """True where the material's surface is one Principled, Diffuse or Emission node whose
     socket values are its colours: constant inputs, and (for ``albedo``) no specular layer but
-    one Zenith models from its sockets (snapshot.specular_layer).  With ``albedo`` False only the emission counts (a bake of direct light only)."""
+    one Zenith models from its sockets (snapshot.specular_layer).  With ``albedo`` False only
+    the emission counts (a bake of direct light only)."""
     node = _surface_node(material)
     if node is None:
         return True

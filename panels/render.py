@@ -26,8 +26,9 @@ class ZENITH_PT_render(_Properties, bpy.types.Panel):
         props = context.scene.zenith
         layout = self.layout
         layout.use_property_split = True
-        _props(layout, props, ("preset", "target_error", "time_budget", "texel_density", "page_size", "padding", "bounces", "bounce_source",
-                               "sun_shadows", "uv_name", "output_dir", "show_baked", "gltf_encoding"))
+        _props(layout, props, ("preset", "target_error", "time_budget", "texel_density", "page_size", "padding",
+                               "bounces", "bounce_source", "sun_shadows", "uv_name", "output_dir", "show_baked",
+                               "gltf_encoding"))
         row = layout.row(align=True)
         row.operator("zenith.bake", icon="RENDER_STILL")
         row.operator("zenith.unwrap", icon="UV")
