@@ -10,9 +10,10 @@ indirect pass follows the last.  Every level's light is published as finished pa
 The bake estimates its own error, relative to the converged lightmap, from what it computed:
 - the direct light's standard error per texel, from the spread of the rounds about their mean;
 - the indirect light's, from the gather's records (the largest standard error among the records
-  a texel interpolates) and, once the preset's indirect pass ran, from its difference to the
-  coarse pass (successive levels: the finer level's error is about r / sqrt(1 + r^2) of their
-  difference, r its error relative to the coarser one's, from their gather work);
+  a texel interpolates) and, once the preset's indirect pass ran, at least that pass's own bound
+  and its difference to the coarse pass (successive levels: the finer level's error is about
+  r / sqrt(1 + r^2) of their difference, r its error relative to the coarser one's, from their
+  gather work);
 the texels' root mean square of the total over their mean light.
 """
 
@@ -196,7 +197,7 @@ class ProgressiveBake:
 
     def final_indirect(self):
         """The preset's indirect pass on the full direct light; its error from its difference to
-        the coarse pass's (the module's docstring)."""
+        the coarse pass's, at least the bound its own records give (the module's docstring)."""
         run, scene, found = self.start.run, self.start.scene, self.start.found
         run.phases.begin("indirect")
         light, stats = lightmap.indirect_pass(run, scene, found, self.lit, self.albedo_pages)
@@ -204,7 +205,8 @@ class ProgressiveBake:
         r = np.sqrt(work / max(gather_work(self.settings, len(found.points)), 1.0))
         difference = np.abs(np.asarray(light, np.float64) - coarse).mean(axis=1)
         self.indirect, self.indirect_stats = light, stats
-        self.indirect_error = r / np.sqrt(1.0 + r * r) * difference
+        bound = np.asarray(stats.get("texel noise", 0.0), np.float64)
+        self.indirect_error = np.maximum(r / np.sqrt(1.0 + r * r) * difference, bound)
 
     def light(self) -> np.ndarray:
         light = self.lit.light.astype(np.float64) + self.sky_light
