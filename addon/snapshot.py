@@ -8,7 +8,7 @@ from typing import NamedTuple
 import bpy
 import numpy as np
 
-from ..kernels.principled import SpecularLayer, layer_ior
+from ..kernels.principled import NO_LAYER, SpecularLayer, layer_ior
 from ..kernels.scene import BakeError, LightSnapshot, MeshSnapshot
 
 # A transform whose 3x3 determinant is at most this has no usable inverse (a scale of 0): its
@@ -150,7 +150,6 @@ def loop_uv(mesh, name, loops):
     return uv[loops]
 
 
-NO_LAYER = (-1.0, 1.5)
 UNMODELLED = ("Metallic", "Transmission Weight", "Coat Weight", "Sheen Weight")
 
 

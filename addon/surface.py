@@ -13,9 +13,10 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
+from ..kernels.principled import NO_LAYER
 from ..kernels.scene import BakeError
-from .snapshot import NO_LAYER, specular_layer
 from ..kernels.texels import rasterize, rasterize_centres
+from .snapshot import specular_layer
 
 COLOR_SAMPLES = 4  # Cycles samples per texel of a colour bake: anti-aliasing of the texture only
 SPECULAR_INPUTS = ("Specular IOR Level", "Metallic", "Transmission Weight", "Coat Weight", "Sheen Weight")

@@ -360,7 +360,7 @@ def specular_layers(scene) -> np.ndarray | None:
     """(T, 2) the ray scene's triangles' specular layers (MeshSnapshot.specular), or None."""
     if all(m.specular is None for m in scene.casters):
         return None
-    none = np.array([-1.0, 1.5], np.float32)
+    none = np.array(principled.NO_LAYER, np.float32)
     return np.concatenate([(np.broadcast_to(none, (len(m.triangles), 2)) if m.specular is None else m.specular)
                            [scene.usable[id(m)]] for m in scene.casters])
 
@@ -763,16 +763,16 @@ def light_and_finish(start: BakeStart, lit: DirectPass, albedo_pages=None) -> Ba
 def finish(start: BakeStart, lit: DirectPass, light, transfer, indirect_stats) -> BakeResult:
     """The texels' ``light`` (V, 3) (and the sky's ``transfer``) as dilated, seam-stitched pages,
     with the bake's stats."""
-    run, scene, found, warnings = start.run, start.scene, start.found, start.warnings
+    run, scene, found, warnings = start.run, start.scene, start.found, list(start.warnings)
     run.phases.begin("post")
     pages, coverages, transfer_pages, sky_reached = finish_pages(scene, found, light, transfer, run.settings)
     run.phases.end()
     stats = bake_stats(run, scene, found, lit, indirect_stats, int(sum(c.sum() for c in coverages)))
     if transfer is not None:
         stats["sky_unreached_objects"] = [m.name for m in scene.targets if m.name not in sky_reached]
-        if not sky_reached and not any("the sky reaches none" in w for w in warnings):
+        if not sky_reached:
             warnings.append("the sky reaches none of the baked objects: no sky transfer pages")
-    result = BakeResult(pages, coverages, stats, list(warnings))
+    result = BakeResult(pages, coverages, stats, warnings)
     result.transfer_pages = transfer_pages if transfer is not None else None
     return result
 

@@ -17,6 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
+NO_LAYER = (-1.0, 1.5)  # (roughness, IOR) of a triangle without a layer Zenith models
 MU_STEPS = 32      # table entries over mu_o in (0, 1]
 GRID = 48          # visible-normal samples per axis
 ROUGHNESS_FLOOR = 1e-3
