@@ -6,14 +6,13 @@
 Per scene (bench/tradeoff.py's): one progressive production bake, every level's pages kept,
 and a direct production bake for its cost.  Each level is scored as bench/tradeoff.py scores a
 bake: rendered from three cameras through the lightmap alone against the same render of Cycles'
-lightmap at --reference samples (two halves, cached in bench/cache/) and against a path trace.
+lightmap at --reference samples (bench/tradeoff.py's reference, cached in bench/cache/) and against a path trace.
 Prints, per level, its seconds, the bake's own estimate, both measured errors and the estimate
 over each; the seconds from pressing Bake to the first light; the progressive bake's cost over
 the direct bake's.  Writes bench/results/progressive.json and docs/progressive.png.
 """
 
 import argparse
-import hashlib
 import json
 import os
 import sys
@@ -24,34 +23,6 @@ sys.path.insert(0, os.path.join(ROOT, "bench"))
 sys.path.insert(0, os.path.join(ROOT, "demo"))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 sys.path.insert(0, ROOT)
-
-
-def reference_page(name, objects, width, height, samples, bounces, cache):
-    """Cycles' Diffuse bake at ``samples`` (two halves, seeds 0 and 1, every sample at every
-    texel), cached by the scene's UVs and lights."""
-    import bpy
-    import numpy as np
-
-    from scenes import cycles_diffuse_bake
-
-    uv = np.concatenate([np.array([l.uv[:] for l in o.data.uv_layers["Lightmap"].data]).ravel() for o in objects])
-    lights = [(o.data.type, o.data.energy, [tuple(r) for r in o.matrix_world]) for o in bpy.context.scene.objects
-              if o.type == "LIGHT"]
-    key = hashlib.sha1(f"{name}|{bounces}|{samples}|{width}x{height}|{lights}".encode()
-                       + uv.astype(np.float32).tobytes()).hexdigest()[:16]
-    path = os.path.join(cache, f"progressive_{name}_{key}.npz")
-    if os.path.exists(path):
-        return np.load(path)["page"]
-    scene = bpy.context.scene
-    scene.cycles.use_adaptive_sampling = False
-    halves = []
-    for seed in (0, 1):
-        scene.cycles.seed = seed
-        halves.append(cycles_diffuse_bake(objects, "Lightmap", width, height, samples // 2, direct_only=False,
-                                          bounces=bounces)[..., :3])
-    page = 0.5 * (halves[0] + halves[1])
-    np.savez_compressed(path, page=page)
-    return page
 
 
 def bake_levels(bounces, out):
@@ -107,7 +78,10 @@ def main():
         bpy.context.scene.zenith.show_baked = False
         height, width = levels[-1][3].shape[:2]
         mask = object_texels(objects, "Lightmap", width, height)
-        reference = reference_page(name, objects, width, height, args.reference, args.bounces, cache)
+        key = tradeoff.reference_key(name, objects, width, height, args.reference, args.bounces)
+        first, second = tradeoff.reference_halves(name, key, objects, width, height, args.reference, args.bounces,
+                                                  cache)
+        reference = 0.5 * (first + second)
         cameras = view.add_cameras(tradeoff.scene_views(name, objects))
         view.show_only(objects)
         truth = tradeoff.truth_views(cameras, out, args.truth_samples, args.bounces,

@@ -221,6 +221,53 @@ def material_inputs(objects):
     return values
 
 
+def reference_key(name, objects, width, height, samples, bounces) -> str:
+    """What a scene's Cycles reference depends on, hashed: UVs, lights, materials, geometry."""
+    import bpy
+    import numpy as np
+
+    scene = bpy.context.scene
+    uv = np.concatenate([np.array([l.uv[:] for l in o.data.uv_layers["Lightmap"].data]).ravel()
+                         for o in objects])
+    inputs = [(o.data.type, o.data.energy, tuple(o.data.color), [tuple(r) for r in o.matrix_world])
+              for o in scene.objects if o.type == "LIGHT"] + material_inputs(objects)
+    geometry = np.concatenate([np.array([v.co[:] for v in o.data.vertices]).ravel() for o in scene.objects
+                               if o.type == "MESH"])
+    key = hashlib.sha1(f"{name}|{bounces}|{samples}|fixed|{width}x{height}|{bpy.app.version_string}|"
+                       f"{inputs}".encode() + uv.astype(np.float32).tobytes()
+                       + geometry.astype(np.float32).tobytes()).hexdigest()[:16]
+    return key
+
+
+def reference_halves(name, key, objects, width, height, samples, bounces, cache):
+    """Cycles' Diffuse bake of ``objects`` at ``samples`` on the Lightmap UVs, as two halves with
+    seeds 0 and 1 (their difference measures its noise), cached in ``cache`` by ``key``
+    (reference_key)."""
+    import bpy
+    import numpy as np
+
+    from scenes import cycles_diffuse_bake
+
+    scene = bpy.context.scene
+    path = os.path.join(cache, f"{name}_{key}.npz")
+    if os.path.exists(path):
+        stored = np.load(path)
+        return stored["first"], stored["second"]
+    t = time.perf_counter()
+    # Every sample at every texel: adaptive sampling (Cycles' default) stops at a noise
+    # threshold of 0.01, so its reference would not converge with samples.
+    scene.cycles.use_adaptive_sampling = False
+    halves = []
+    for seed in (0, 1):
+        scene.cycles.seed = seed
+        halves.append(cycles_diffuse_bake(objects, "Lightmap", width, height, samples // 2,
+                                          direct_only=False, bounces=bounces)[..., :3])
+    scene.cycles.seed = 0
+    print(f"{name}: reference at {samples} samples took {time.perf_counter() - t:.0f} s", flush=True)
+    np.savez_compressed(path, first=halves[0], second=halves[1])
+    return halves[0], halves[1]
+
+
 def timed(bake, repeats: int, budget: float):
     """bake() -> (result, seconds), run until it has run ``repeats`` times or its runs have
     taken ``budget`` seconds in all: (the result of the run nearest the median, the median
@@ -291,36 +338,9 @@ def main():
         scene.zenith.show_baked = False
         height, width = page.shape[:2]
         mask = object_texels(objects, "Lightmap", width, height)  # every texel Cycles bakes
-        uv = np.concatenate([np.array([l.uv[:] for l in o.data.uv_layers["Lightmap"].data]).ravel()
-                             for o in objects])
-        # The key holds everything the reference depends on: UVs, lights, materials, geometry.
-        inputs = [(o.data.type, o.data.energy, tuple(o.data.color), [tuple(r) for r in o.matrix_world])
-                  for o in scene.objects if o.type == "LIGHT"] + material_inputs(objects)
-        geometry = np.concatenate([np.array([v.co[:] for v in o.data.vertices]).ravel() for o in scene.objects
-                                   if o.type == "MESH"])
         reference_samples = references.get(name, default_reference)
-        key = hashlib.sha1(f"{name}|{args.bounces}|{reference_samples}|fixed|{width}x{height}|{bpy.app.version_string}|"
-                           f"{inputs}".encode() + uv.astype(np.float32).tobytes()
-                           + geometry.astype(np.float32).tobytes()).hexdigest()[:16]
-        ref_path = os.path.join(cache, f"{name}_{key}.npz")
-        if os.path.exists(ref_path):
-            stored = np.load(ref_path)
-            halves = stored["first"], stored["second"]
-        else:
-            t = time.perf_counter()
-            # Every sample at every texel: adaptive sampling (Cycles' default) stops at a noise
-            # threshold of 0.01, so its reference would not converge with samples.  Two halves
-            # with their own seeds measure its noise.
-            scene.cycles.use_adaptive_sampling = False
-            halves = []
-            for seed in (0, 1):
-                scene.cycles.seed = seed
-                halves.append(cycles_diffuse_bake(objects, "Lightmap", width, height, reference_samples // 2,
-                                                  direct_only=False, bounces=args.bounces)[..., :3])
-            scene.cycles.seed = 0
-            print(f"{name}: reference at {reference_samples} samples took {time.perf_counter() - t:.0f} s",
-                  flush=True)
-            np.savez_compressed(ref_path, first=halves[0], second=halves[1])
+        key = reference_key(name, objects, width, height, reference_samples, args.bounces)
+        halves = reference_halves(name, key, objects, width, height, reference_samples, args.bounces, cache)
         if args.references_only:
             continue
         reference = 0.5 * (halves[0] + halves[1])
